@@ -1,0 +1,43 @@
+"""multipick: cooperating grape-picking arms, batched worlds in torch, PPO training, Rerun recordings."""
+
+from __future__ import annotations
+
+from multipick.robot.arm import Arm
+
+__all__ = ["Arm", "make_env", "make_vec_env"]
+__version__ = "0.1.0"
+
+
+def make_env(task: str = "pick", *, seed: int | None = None, **overrides):
+    """A PettingZoo ``ParallelEnv`` of one world of ``task``.
+
+    Args:
+        task: Task name (see ``tasks.TASKS``).
+        seed: Seed of the world's stream (random when None).
+        **overrides: Task config fields by name, e.g. ``num_obstacles=4``, ``obstacle_reward="apf"``.
+
+    Raises:
+        ValueError: for an unknown task, an unknown field or a bad value (the message names it and
+            what is allowed).
+    """
+    from multipick.env.parallel_env import MultiPickParallelEnv
+    from tasks import make_task
+
+    return MultiPickParallelEnv(make_task(task, **overrides), seed=seed)
+
+
+def make_vec_env(task: str = "pick", num_envs: int = 1024, *, device: str = "cpu", seed: int | None = None, **overrides):
+    """The batched environment: ``num_envs`` worlds of ``task`` as torch tensors on ``device``.
+
+    World ``i`` has seed ``seed + i`` (``seed`` defaults to 0), so it reproduces ``make_env(task,
+    seed=seed + i)``.
+
+    Raises:
+        ValueError: as :func:`make_env`, and for ``num_envs < 1``.
+    """
+    from multipick.env.vec_env import VecEnv
+    from tasks import make_task
+
+    if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
+        raise ValueError(f"num_envs={num_envs!r} must be an integer >= 1")
+    return VecEnv(make_task(task, **overrides), num_envs=num_envs, device=device, seed=0 if seed is None else seed)

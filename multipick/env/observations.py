@@ -1,0 +1,233 @@
+"""Observation sets (SPEC §6): per-agent feature blocks with fixed bounds, and the critic's global state."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from multipick.geometry.rotations import rotation_to_6d
+from multipick.world.world import World
+
+# Phases an agent can be in (pick uses the first); the one-hot keeps every task's layout alike.
+PHASES = ("reach", "hold", "carry", "done")
+ROLE_SLOTS = ("picker", "collector")
+# Bounds of the feature blocks: positions relative to the platform and distances (m).
+POSITION_BOUND = 2.0
+DISTANCE_BOUND = 4.0
+GAP_LOW, GAP_HIGH = -0.5, 1.0
+
+
+class ObservationBuilder:
+    """Builds every agent's observation and the critic's global state from the world.
+
+    Args:
+        world: The batched world.
+        agents: Agent names in arm order.
+        observation_set: 'default', 'minimal', 'paper' or 'full'.
+        nearest_obstacles: Number of obstacles ``M`` in an agent's observation.
+        max_steps: Episode step limit (for the time feature of the full set).
+    """
+
+    def __init__(self, world: World, agents: tuple[str, ...], observation_set: str, nearest_obstacles: int, max_steps: int):
+        self.world = world
+        self.agents = agents
+        self.observation_set = observation_set
+        self.max_steps = max_steps
+        K = world.scene.num_obstacles
+        self.num_listed = K if observation_set == "full" else min(nearest_obstacles, K)
+        self.num_padding = 0 if observation_set == "full" else max(nearest_obstacles - K, 0)
+        low, high = self._agent_bounds()
+        self.agent_low, self.agent_high = low, high  # (D,)
+        clow, chigh = self._critic_bounds()
+        self.critic_low, self.critic_high = clow, chigh  # (Dc,)
+
+    # ------------------------------------------------------------------ sizes and bounds
+    @property
+    def agent_dim(self) -> int:
+        """Length of one agent's observation."""
+        return self.agent_low.shape[0]
+
+    @property
+    def critic_dim(self) -> int:
+        """Length of the critic's global state."""
+        return self.critic_low.shape[0]
+
+    def _agent_blocks(self) -> list[tuple[int, float, float]]:
+        """(size, low, high) of every block of an agent's observation, in order."""
+        n, L = self.world.n_joints, self.world.n_capsules
+        blocks = [(2 * n, -1.0, 1.0), (3, -DISTANCE_BOUND, DISTANCE_BOUND), (1, 0.0, DISTANCE_BOUND)]
+        if self.observation_set == "minimal":
+            return blocks
+        obstacle = [(3, -DISTANCE_BOUND, DISTANCE_BOUND), (3, 0.0, 1.0), (1, 0.0, 1.0)]
+        if self.observation_set != "paper":
+            obstacle += [(6, -1.0, 1.0), (1, 0.0, 1.0), (L, GAP_LOW, GAP_HIGH)]
+        listed = self.num_listed + self.num_padding
+        if self.observation_set == "paper":
+            return blocks + obstacle * listed
+        blocks += [
+            (n, -1.0, 1.0),  # joint limit margins
+            (3, -POSITION_BOUND, POSITION_BOUND),  # tool position
+            (1, 0.0, DISTANCE_BOUND),  # D_min
+            (len(PHASES), 0.0, 1.0),
+            (len(ROLE_SLOTS), 0.0, 1.0),
+        ]
+        blocks += obstacle * listed
+        blocks += [(2 * n, -1.0, 1.0), (3, -POSITION_BOUND, POSITION_BOUND)]  # the other arm
+        if self.observation_set == "full":
+            blocks += [(n, -1.0, 1.0), (1, 0.0, 1.0)]  # previous action, time used
+        return blocks
+
+    def _agent_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return _bounds(self._agent_blocks(), self.world.device)
+
+    def _critic_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        n, A, K = self.world.n_joints, self.world.num_arms, self.world.scene.num_obstacles
+        per_agent = [
+            (3 * n, -1.0, 1.0),  # sin, cos, limit margins
+            (3, -POSITION_BOUND, POSITION_BOUND),  # tool
+            (3, -DISTANCE_BOUND, DISTANCE_BOUND),  # to target
+            (2, 0.0, DISTANCE_BOUND),  # distance, D_min
+            (len(PHASES), 0.0, 1.0),
+        ]
+        per_obstacle = [
+            (3, -POSITION_BOUND, POSITION_BOUND),  # centre
+            (3, 0.0, 1.0),  # half-extents
+            (6, -1.0, 1.0),  # rotation
+            (2, 0.0, 1.0),  # flexible, present
+            (A, GAP_LOW, GAP_HIGH),  # gap to each arm
+        ]
+        return _bounds(per_agent * A + per_obstacle * K + [(1, 0.0, 1.0)], self.world.device)
+
+    # ------------------------------------------------------------------ features
+    def agent_observations(
+        self,
+        targets: torch.Tensor,
+        best_distance: torch.Tensor,
+        phase: torch.Tensor,
+        steps: torch.Tensor,
+        last_action: torch.Tensor,
+    ) -> torch.Tensor:
+        """Observations of every agent, ``(B, A, D)``, clamped into the bounds.
+
+        Args:
+            targets: Current target of each agent, ``(B, A, 3)``.
+            best_distance: ``D_min`` of each agent, ``(B, A)``.
+            phase: Phase index of each agent, ``(B, A)`` int64.
+            steps: Steps taken in the episode, ``(B,)``.
+            last_action: Previous action, ``(B, A, n)``.
+        """
+        world = self.world
+        B, A = world.num_worlds, world.num_arms
+        q = world.q
+        tool = world.tool_point  # (B, A, 3)
+        to_target = targets - tool
+        distance = to_target.norm(dim=-1, keepdim=True)
+        parts = [torch.sin(q), torch.cos(q), to_target, distance]
+        if self.observation_set != "minimal":
+            obstacle = self._nearest_obstacles(tool)  # (B, A, M, F)
+            if self.observation_set == "paper":
+                parts.append(obstacle[..., :7].flatten(2))
+            else:
+                span = world.joint_upper - world.joint_lower
+                margin = 2 * (q - world.joint_lower) / span - 1
+                role = torch.zeros(A, len(ROLE_SLOTS), device=world.device)
+                for i, agent in enumerate(self.agents):
+                    role[i, ROLE_SLOTS.index(agent)] = 1.0
+                parts += [
+                    margin,
+                    tool,
+                    best_distance.unsqueeze(-1),
+                    torch.nn.functional.one_hot(phase, len(PHASES)).to(q.dtype),
+                    role.expand(B, A, -1),
+                    obstacle.flatten(2),
+                ]
+                parts += self._other_arm(q, tool)
+                if self.observation_set == "full":
+                    parts += [last_action, (steps.to(q.dtype) / self.max_steps)[:, None, None].expand(B, A, 1)]
+        observation = torch.cat(parts, dim=-1)
+        return torch.maximum(torch.minimum(observation, self.agent_high), self.agent_low)
+
+    def critic_state(self, targets: torch.Tensor, best_distance: torch.Tensor, phase: torch.Tensor, steps: torch.Tensor):
+        """The global state for a centralised critic, ``(B, Dc)``: both agents and every obstacle."""
+        world = self.world
+        B = world.num_worlds
+        q = world.q
+        tool = world.tool_point
+        span = world.joint_upper - world.joint_lower
+        agents = torch.cat(
+            (
+                torch.sin(q),
+                torch.cos(q),
+                2 * (q - world.joint_lower) / span - 1,
+                tool,
+                targets - tool,
+                (targets - tool).norm(dim=-1, keepdim=True),
+                best_distance.unsqueeze(-1),
+                torch.nn.functional.one_hot(phase, len(PHASES)).to(q.dtype),
+            ),
+            dim=-1,
+        ).flatten(1)
+        obstacles = world.obstacles
+        present = obstacles.present.unsqueeze(-1)
+        features = torch.cat(
+            (
+                obstacles.centre,
+                obstacles.half_extents,
+                rotation_to_6d(obstacles.rotation),
+                obstacles.flexible.to(q.dtype).unsqueeze(-1),
+                present.to(q.dtype),
+            ),
+            dim=-1,
+        ) * present.to(q.dtype)  # (B, K, 14)
+        gap = world.obstacle_gap.amin(dim=2).transpose(1, 2)  # (B, K, A): closest capsule of each arm
+        present = world.obstacles.present.unsqueeze(-1)
+        obstacles = torch.cat((features, torch.where(present, gap, torch.full_like(gap, GAP_HIGH))), dim=-1)
+        state = torch.cat((agents, obstacles.flatten(1), (steps.to(q.dtype) / self.max_steps).unsqueeze(-1)), dim=-1)
+        return torch.maximum(torch.minimum(state, self.critic_high), self.critic_low).reshape(B, -1)
+
+    def _nearest_obstacles(self, tool: torch.Tensor) -> torch.Tensor:
+        """Features of the ``M`` obstacles nearest each tool, ``(B, A, M, F)``; empty slots are zeros."""
+        world = self.world
+        obstacles = world.obstacles
+        B, A, K = world.num_worlds, world.num_arms, world.scene.num_obstacles
+        dtype = tool.dtype
+        relative = obstacles.centre.unsqueeze(1) - tool.unsqueeze(-2)  # (B, A, K, 3)
+        present = obstacles.present.unsqueeze(1).expand(B, A, K)
+        features = [
+            relative,
+            obstacles.half_extents.unsqueeze(1).expand(B, A, K, 3),
+            present.to(dtype).unsqueeze(-1),
+        ]
+        if self.observation_set != "paper":
+            features += [
+                rotation_to_6d(obstacles.rotation).unsqueeze(1).expand(B, A, K, 6),
+                obstacles.flexible.to(dtype).unsqueeze(1).expand(B, A, K).unsqueeze(-1),
+                world.obstacle_gap.transpose(2, 3),  # (B, A, K, L)
+            ]
+        features = torch.cat(features, dim=-1) * present.to(dtype).unsqueeze(-1)  # (B, A, K, F)
+        if self.num_listed < K:
+            score = torch.where(present, relative.norm(dim=-1), torch.full_like(present, math.inf, dtype=dtype))
+            order = score.topk(self.num_listed, dim=-1, largest=False).indices  # (B, A, M)
+            features = torch.gather(features, 2, order.unsqueeze(-1).expand(-1, -1, -1, features.shape[-1]))
+        elif self.observation_set != "full":
+            score = torch.where(present, relative.norm(dim=-1), torch.full_like(present, math.inf, dtype=dtype))
+            order = score.argsort(dim=-1)
+            features = torch.gather(features, 2, order.unsqueeze(-1).expand(-1, -1, -1, features.shape[-1]))
+        if self.num_padding:
+            features = torch.cat((features, features.new_zeros(B, A, self.num_padding, features.shape[-1])), dim=2)
+        return features
+
+    def _other_arm(self, q: torch.Tensor, tool: torch.Tensor) -> list[torch.Tensor]:
+        """The other arm's joint angles (sin, cos) and tool point; zeros when the task has one arm."""
+        if self.world.num_arms == 1:
+            return [torch.zeros_like(q), torch.zeros_like(q), torch.zeros_like(tool)]
+        other = q.flip(1)
+        return [torch.sin(other), torch.cos(other), tool.flip(1)]
+
+
+def _bounds(blocks: list[tuple[int, float, float]], device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Low and high bound vectors from (size, low, high) blocks."""
+    low = torch.cat([torch.full((size,), lo) for size, lo, _ in blocks]).to(device)
+    high = torch.cat([torch.full((size,), hi) for size, _, hi in blocks]).to(device)
+    return low, high

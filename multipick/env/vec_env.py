@@ -1,0 +1,224 @@
+"""The batched multi-agent environment: ``B`` worlds stepped at once, finished worlds reset in place."""
+
+from __future__ import annotations
+
+import torch
+
+from multipick.env.observations import ObservationBuilder
+from multipick.env.task import Task
+from multipick.rewards import terms
+from multipick.world.world import World
+
+REWARD_TERMS = ("goal", "obstacle", "time", "collision", "team")
+"""Names of the reward breakdown; the terms sum exactly to each agent's reward."""
+
+
+class VecEnv:
+    """``B`` independent worlds of one task, as torch tensors per agent.
+
+    ``reset()`` → ``(obs, infos)`` and ``step(actions)`` → ``(obs, rewards, terminations,
+    truncations, infos)``, each a dict keyed by agent of tensors whose first dimension is ``B``.
+    ``infos[agent]["reward_terms"]`` maps every term of :data:`REWARD_TERMS` to its ``(B,)`` value;
+    on a step where worlds finish, ``infos[agent]["episode"]`` holds per-world episode statistics with
+    a ``done`` mask. ``infos["critic"]`` is the global state for a centralised critic.
+
+    Args:
+        task: The task.
+        num_envs: Number of worlds ``B``.
+        device: Torch device.
+        seed: Run seed (world ``i`` has seed ``seed + i``).
+        autoreset: Reset finished worlds inside ``step`` (True for training; the PettingZoo
+            wrapper turns it off and resets on request).
+    """
+
+    def __init__(self, task: Task, num_envs: int, device="cpu", seed: int = 0, autoreset: bool = True):
+        self.task = task
+        self.config = config = task.config
+        self.agents = tuple(config.agents)
+        self.possible_agents = self.agents
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        self.autoreset = autoreset
+        self.world = World(task.make_arms(), config.scene, num_envs, seed=seed, device=self.device)
+        self.observer = ObservationBuilder(
+            self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps
+        )
+        B, A, n = num_envs, len(self.agents), self.world.n_joints
+        dev = self.device
+        self.steps = torch.zeros(B, dtype=torch.int64, device=dev)
+        self.best_distance = torch.zeros(B, A, device=dev)  # D_min
+        self.start_distance = torch.ones(B, A, device=dev)  # D_s0
+        self.last_action = torch.zeros(B, A, n, device=dev)
+        self.episode_terms = torch.zeros(B, A, len(REWARD_TERMS), device=dev)
+        self.path_length = torch.zeros(B, A, device=dev)
+        self.task.reset_idx(self.world, torch.arange(B, device=dev))
+        self._restart_targets(torch.ones(B, A, dtype=torch.bool, device=dev))
+
+    # ------------------------------------------------------------------ spaces
+    @property
+    def observation_dim(self) -> int:
+        """Length of an agent's observation."""
+        return self.observer.agent_dim
+
+    @property
+    def critic_dim(self) -> int:
+        """Length of the critic's global state."""
+        return self.observer.critic_dim
+
+    @property
+    def action_dim(self) -> int:
+        """Joints per arm; actions are in [-1, 1] per joint."""
+        return self.world.n_joints
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int | None = None, env_ids: torch.Tensor | None = None):
+        """Resets worlds (all by default); with ``seed``, world ``i`` restarts its stream at ``seed + i``.
+
+        Returns:
+            ``(obs, infos)``.
+        """
+        ids = torch.arange(self.num_envs, device=self.device) if env_ids is None else env_ids.to(self.device)
+        if seed is not None:
+            self.world.reseed(ids, torch.arange(ids.numel(), device=self.device) + int(seed))
+        self._reset_idx(ids)
+        return self._observations(), self._infos(None, None)
+
+    def _reset_idx(self, env_ids: torch.Tensor) -> None:
+        """New scenes and fresh episode bookkeeping for the given worlds."""
+        if env_ids.numel() == 0:
+            return
+        self.world.reset_idx(env_ids)
+        self.task.reset_idx(self.world, env_ids)
+        self.steps[env_ids] = 0
+        self.last_action[env_ids] = 0.0
+        self.episode_terms[env_ids] = 0.0
+        self.path_length[env_ids] = 0.0
+        changed = torch.zeros(self.num_envs, len(self.agents), dtype=torch.bool, device=self.device)
+        changed[env_ids] = True
+        self._restart_targets(changed)
+
+    def _restart_targets(self, changed: torch.Tensor) -> None:
+        """Restarts ``D_min`` and ``D_s0`` of agents whose target changed, ``changed`` ``(B, A)``."""
+        distance = (self.task.targets(self.world) - self.world.tool_point).norm(dim=-1)
+        self.best_distance = torch.where(changed, distance, self.best_distance)
+        self.start_distance = torch.where(changed, distance, self.start_distance)
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: dict[str, torch.Tensor]):
+        """Advances every world by one step.
+
+        Args:
+            actions: Per agent, ``(B, n_joints)`` in [-1, 1] (values outside are clipped).
+
+        Returns:
+            ``(obs, rewards, terminations, truncations, infos)``, dicts keyed by agent.
+        """
+        world, cfg = self.world, self.config.rewards
+        action = torch.stack([actions[agent] for agent in self.agents], dim=1).to(self.device, torch.float32)
+        action = action.clamp(-1.0, 1.0)  # (B, A, n)
+
+        # Move, remembering the contact geometry the action was chosen in
+        capsules_before = world.link_capsules
+        param_before = world.closest_param
+        tool_before = world.tool_point
+        world.move(action)
+        self.steps += 1
+        self.path_length += (world.tool_point - tool_before).norm(dim=-1)
+
+        # Reward terms
+        targets = self.task.targets(world)
+        distance = (targets - world.tool_point).norm(dim=-1)  # (B, A)
+        goal, self.best_distance, reached = terms.guidance(distance, self.best_distance, cfg.tol, cfg.k1, cfg.k2)
+        if cfg.obstacle_reward == "directional":
+            obstacle = terms.obstacle_directional(
+                *_closest_points(capsules_before, world.link_capsules, param_before),
+                (capsules_before[..., 0, :] + capsules_before[..., 1, :]) / 2,
+                (capsules_before[..., 1, :] - capsules_before[..., 0, :]) / 2,
+                world.link_radii,
+                world.obstacles.centre,
+                world.obstacle_support,
+                cfg.k_r,
+                cfg.rho,
+                cfg.eps,
+                cfg.obstacle_clip,
+            )
+        else:
+            obstacle = terms.obstacle_apf(world.obstacle_gap, cfg.k_r, cfg.rho, cfg.eps, cfg.obstacle_clip)
+        collided, penetration = world.contacts()
+        collided = collided.any(dim=-1, keepdim=True).expand_as(collided)  # a contact ends it for every agent
+        collision = terms.collision(collided, penetration, cfg.k_obs, cfg.k_flex)
+        time = terms.time_penalty(self.start_distance, cfg.k_t)
+        success, target_changed, team = self.task.advance(world, reached & ~collided)
+        step_terms = torch.stack((goal, obstacle, time, collision, team), dim=-1)  # (B, A, T)
+        reward = step_terms.sum(dim=-1)
+        self.episode_terms += step_terms
+        self.last_action = action
+
+        # Episode ends
+        success = success & ~collided[:, 0]
+        terminated = success | collided[:, 0]
+        truncated = (self.steps >= self.config.max_steps) & ~terminated
+        done = terminated | truncated
+        episode = None
+        if bool(done.any()):
+            episode = self._episode_stats(done, success, collided[:, 0])
+        self._restart_targets(target_changed)
+        if self.autoreset and episode is not None:
+            self._reset_idx(done.nonzero(as_tuple=True)[0])
+
+        observations = self._observations()
+        rewards = {agent: reward[:, i] for i, agent in enumerate(self.agents)}
+        terminations = {agent: terminated for agent in self.agents}
+        truncations = {agent: truncated for agent in self.agents}
+        return observations, rewards, terminations, truncations, self._infos(step_terms, episode)
+
+    # ------------------------------------------------------------------ outputs
+    def _observations(self) -> dict[str, torch.Tensor]:
+        targets = self.task.targets(self.world)
+        phase = self.task.phase(self.world)
+        obs = self.observer.agent_observations(targets, self.best_distance, phase, self.steps, self.last_action)
+        return {agent: obs[:, i] for i, agent in enumerate(self.agents)}
+
+    def critic_state(self) -> torch.Tensor:
+        """The global state ``(B, Dc)`` for a centralised critic."""
+        targets = self.task.targets(self.world)
+        return self.observer.critic_state(targets, self.best_distance, self.task.phase(self.world), self.steps)
+
+    def _episode_stats(self, done: torch.Tensor, success: torch.Tensor, collided: torch.Tensor) -> dict:
+        """Per-world statistics of the episodes ending now (valid where ``done``)."""
+        stats = {"done": done, "success": success, "collided": collided, "steps": self.steps.clone()}
+        stats["path_length"] = self.path_length.clone()
+        stats["terms"] = self.episode_terms.clone()  # (B, A, T)
+        return stats
+
+    def _infos(self, step_terms: torch.Tensor | None, episode: dict | None) -> dict:
+        infos: dict = {}
+        for i, agent in enumerate(self.agents):
+            info: dict = {}
+            if step_terms is not None:
+                info["reward_terms"] = {name: step_terms[:, i, t] for t, name in enumerate(REWARD_TERMS)}
+            if episode is not None:
+                agent_episode = {key: episode[key] for key in ("done", "success", "collided", "steps")}
+                agent_episode["path_length"] = episode["path_length"][:, i]
+                for t, name in enumerate(REWARD_TERMS):
+                    agent_episode[name] = episode["terms"][:, i, t]
+                info["episode"] = agent_episode
+            infos[agent] = info
+        return infos
+
+
+def _closest_points(before: torch.Tensor, after: torch.Tensor, param: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The link point closest to each obstacle before the step, and where the step took it.
+
+    Args:
+        before: Capsule segments before the step, ``(B, A, L, 2, 3)``.
+        after: Capsule segments after the step, ``(B, A, L, 2, 3)``.
+        param: Segment parameter of the closest point before the step, ``(B, A, L, K)``.
+
+    Returns:
+        Two ``(B, A, L, K, 3)`` tensors.
+    """
+    t = param.unsqueeze(-1)
+    point_before = before[..., 0, :].unsqueeze(-2) + t * (before[..., 1, :] - before[..., 0, :]).unsqueeze(-2)
+    point_after = after[..., 0, :].unsqueeze(-2) + t * (after[..., 1, :] - after[..., 0, :]).unsqueeze(-2)
+    return point_before, point_after

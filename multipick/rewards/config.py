@@ -1,0 +1,55 @@
+"""Reward constants (SPEC §4): every weight and threshold of every term."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from multipick.configuration import check_choice, check_range
+
+OBSTACLE_REWARDS = ("directional", "apf")
+
+
+@dataclass
+class RewardConfig:
+    """Weights and thresholds of the reward terms; the terms sum to the reward."""
+
+    tol: float = 0.01
+    """Distance at which a target counts as reached (m)."""
+    k1: float = 10.0
+    """Guidance weight per metre of progress against the best distance so far."""
+    k2: float = 10.0
+    """Guidance reward for reaching the target."""
+    obstacle_reward: str = "directional"
+    """Obstacle term: 'directional' (the paper's) or 'apf' (classic potential field, the ablation)."""
+    k_r: float = 0.002
+    """Obstacle repulsion weight."""
+    rho: float = 0.05
+    """Influence range of the obstacle repulsion (m)."""
+    eps: float = 0.005
+    """Smallest gap used in 1/d, so the penalty stays finite (m)."""
+    obstacle_clip: float = 0.5
+    """Largest obstacle penalty in one step."""
+    k_obs: float = -10.0
+    """Collision reward (negative) for touching a rigid obstacle, the other arm or the ground."""
+    k_flex: float = -20.0
+    """Flexible-contact reward per metre of penetration (negative), flexible mode only."""
+    k_t: float = -0.001
+    """Time weight: every step pays k_t / D_s0 (negative)."""
+    k_cut: float = 5.0
+    """Team reward when a bunch is cut while held (dual task)."""
+    k_place: float = 5.0
+    """Team reward when a bunch is placed in its cell (dual task)."""
+    k_drop: float = -5.0
+    """Team reward when a bunch is cut without being held (dual task)."""
+
+    def validate(self) -> None:
+        """Raises ``ValueError`` naming the first bad field."""
+        check_choice("obstacle_reward", self.obstacle_reward, OBSTACLE_REWARDS)
+        check_range("tol", self.tol, 0.0, open_low=True)
+        check_range("rho", self.rho, 0.0, open_low=True)
+        check_range("eps", self.eps, 0.0, open_low=True)
+        check_range("obstacle_clip", self.obstacle_clip, 0.0)
+        check_range("k_r", self.k_r, 0.0)
+        check_range("k_obs", self.k_obs, high=0.0)
+        check_range("k_flex", self.k_flex, high=0.0)
+        check_range("k_t", self.k_t, high=0.0)

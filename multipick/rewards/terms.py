@@ -1,0 +1,118 @@
+"""Reward terms (SPEC §4) as small pure functions of tensors.
+
+Shapes: ``B`` worlds, ``A`` agents, ``L`` link capsules per arm, ``K`` obstacle slots.
+Each function returns one value per agent, ``(B, A)``; the environment reports each under its own
+name and their sum is the reward.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+# ---------------------------------------------------------------------- guidance
+def guidance(
+    distance: torch.Tensor, best_distance: torch.Tensor, tol: float, k1: float, k2: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Target attraction: progress against the best distance so far, ``k2`` on reaching the target.
+
+    Args:
+        distance: ``D_t``, tool-to-target distance after the step, ``(B, A)``.
+        best_distance: ``D_min,t−1``, best distance since the target was assigned, ``(B, A)``.
+        tol: Reach tolerance (m).
+        k1: Weight of the progress term (per m).
+        k2: Reward for reaching.
+
+    Returns:
+        ``(reward, new_best_distance, reached)``, each ``(B, A)``.
+    """
+    reached = distance <= tol
+    progress = k1 * (best_distance - distance)
+    reward = torch.where(reached, torch.full_like(distance, k2), progress)
+    return reward, torch.minimum(best_distance, distance), reached
+
+
+# ---------------------------------------------------------------------- obstacles
+def obstacle_directional(
+    closest_before: torch.Tensor,
+    closest_after: torch.Tensor,
+    link_centre: torch.Tensor,
+    link_half_axis: torch.Tensor,
+    link_radius: torch.Tensor,
+    obstacle_centre: torch.Tensor,
+    obstacle_support: torch.Tensor,
+    k_r: float,
+    rho: float,
+    eps: float,
+    clip: float,
+) -> torch.Tensor:
+    """The paper's directional repulsion: only a move that could hit an obstacle is penalised.
+
+    For link ``i``, obstacle ``j`` and world axis ``e``, ``k_eij = 1`` when (1) the link's point
+    closest to the obstacle moves toward it along ``e`` (the step's displacement ``v·e`` and
+    ``(o_j − c_ij)·e`` have the same nonzero sign); (2) the obstacle lies in the corridor the link
+    sweeps along ``e``: on both other axes the link's extent (radius plus projected half-length)
+    and the obstacle's support half-width overlap; (3) the gap along ``e`` between those extents
+    is at most ``rho``. ``R = −k_r Σ k_eij / max(d_eij, eps)``, clipped at ``−clip``.
+
+    Args:
+        closest_before: ``c_ij`` before the step, ``(B, A, L, K, 3)``.
+        closest_after: The same point of the link (same segment parameter) after the step, ``(B, A, L, K, 3)``.
+        link_centre: Capsule segment mid-points before the step, ``(B, A, L, 3)``.
+        link_half_axis: Half of each capsule's segment vector before the step, ``(B, A, L, 3)``.
+        link_radius: Capsule radii, ``(L,)`` or ``(A, L)``.
+        obstacle_centre: ``(B, K, 3)``.
+        obstacle_support: Obstacle half-widths along the world axes, ``(B, K, 3)``.
+        k_r, rho, eps, clip: Weight, influence range, smallest gap and per-step clip.
+
+    Returns:
+        ``(B, A)`` penalty (≤ 0).
+    """
+    centre = obstacle_centre[:, None, None]  # (B, 1, 1, K, 3)
+    moving_toward = (closest_after - closest_before) * (centre - closest_before) > 0  # (B, A, L, K, 3)
+    link_extent = link_radius.unsqueeze(-1) + link_half_axis.abs()  # (B, A, L, 3)
+    gap = (centre - link_centre.unsqueeze(-2)).abs() - obstacle_support[:, None, None] - link_extent.unsqueeze(-2)
+    overlap = gap <= 0  # (B, A, L, K, 3)
+    corridor = (overlap.sum(dim=-1, keepdim=True) - overlap.to(torch.int64)) == 2
+    active = moving_toward & corridor & (gap <= rho)
+    penalty = torch.where(active, 1.0 / gap.clamp_min(eps), torch.zeros_like(gap)).sum(dim=(-1, -2, -3))
+    return -(k_r * penalty).clamp_max(clip)
+
+
+def obstacle_apf(distance: torch.Tensor, k_r: float, rho: float, eps: float, clip: float) -> torch.Tensor:
+    """Classic potential-field repulsion, whatever the direction of motion (the ablation baseline).
+
+    ``R = −k_r Σ_i Σ_j [d_ij ≤ rho] (1/d_ij − 1/rho)`` with ``d_ij`` clamped to ``eps``, clipped at ``−clip``.
+
+    Args:
+        distance: Capsule–obstacle distances after the step, ``(B, A, L, K)``.
+
+    Returns:
+        ``(B, A)`` penalty (≤ 0).
+    """
+    inside = distance <= rho
+    field = torch.where(inside, 1.0 / distance.clamp_min(eps) - 1.0 / rho, torch.zeros_like(distance))
+    return -(k_r * field.sum(dim=(-1, -2))).clamp_max(clip)
+
+
+# ---------------------------------------------------------------------- collisions
+def collision(collided: torch.Tensor, flexible_penetration: torch.Tensor, k_obs: float, k_flex: float) -> torch.Tensor:
+    """``k_obs`` on a terminal contact, plus ``k_flex ·`` penetration into flexible obstacles.
+
+    Args:
+        collided: Terminal contact this step (rigid obstacle, other arm, ground), ``(B, A)`` bool.
+        flexible_penetration: Summed penetration depth into flexible obstacles (m), ``(B, A)``.
+    """
+    return torch.where(collided, torch.full_like(flexible_penetration, k_obs), torch.zeros_like(flexible_penetration)) + (
+        k_flex * flexible_penetration
+    )
+
+
+# ---------------------------------------------------------------------- time
+def time_penalty(start_distance: torch.Tensor, k_t: float) -> torch.Tensor:
+    """``k_t / D_s0`` every step: a far target is not punished more per step than a near one.
+
+    Args:
+        start_distance: ``D_s0``, the distance when the current target was assigned, ``(B, A)``.
+    """
+    return k_t / start_distance.clamp_min(1e-3)

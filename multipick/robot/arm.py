@@ -1,0 +1,382 @@
+"""A serial robot arm: kinematic model, fused batched forward kinematics, link capsules, inverse kinematics."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytorch_kinematics as pk
+import torch
+
+from multipick.robot.urdf import PAPER_DH, DHJoint, dh_to_urdf
+
+# The paper's start configuration (0°, −60°, 120°, 0°), in radians.
+PAPER_START = (0.0, -math.pi / 3, 2 * math.pi / 3, 0.0)
+# Link radii of the paper arm, one per link (SPEC §3 defaults).
+PAPER_LINK_RADII = (0.03, 0.025, 0.02, 0.02)
+
+
+@dataclass(frozen=True)
+class _FrameStep:
+    """One frame of the serial chain, as the fused forward kinematics applies it."""
+
+    offset_rotation: torch.Tensor  # (3, 3) joint origin rotation in the parent frame
+    offset_translation: torch.Tensor  # (3,) joint origin translation in the parent frame
+    joint_index: int  # index into q, or -1 for a fixed joint
+    axis: torch.Tensor  # (3,) unit joint axis in the joint frame
+    axis_is_z: bool  # fast path for joints turning about their own z axis
+
+
+class Arm:
+    """A serial arm with revolute joints, its link capsules and its joint limits.
+
+    The kinematic model is a ``pytorch_kinematics`` serial chain (built from a URDF). The hot path,
+    :meth:`joint_positions`, is a fused batched forward kinematics derived from that chain; it agrees
+    with ``pytorch_kinematics`` (:meth:`joint_positions_reference`) to float32 rounding.
+
+    Links are capsules: the segment between consecutive joint origins (links whose two origins
+    coincide in every configuration, like the paper's link 1, have no capsule) plus a tool capsule
+    that ends at the tool point and lies along the last link.
+
+    Args:
+        urdf: The URDF document (a string).
+        tool_link: Name of the link whose origin is the tool point.
+        base_link: Name of the root link of the chain ("" for the URDF's root).
+        link_radii: Radius of each link's capsule, one per joint (m).
+        tool_radius: Radius of the tool capsule (m).
+        tool_length: Length of the tool capsule, measured back from the tool point (m).
+        start: Start configuration (rad), one value per joint; defaults to the middle of the limits.
+        base_position: Where the base link sits in the world frame (m).
+        base_yaw: Rotation of the base about the world z axis (rad).
+        dh: The D-H table the arm was generated from, if any (enables closed-form inverse kinematics).
+        device: Torch device of the arm's tensors.
+    """
+
+    def __init__(
+        self,
+        urdf: str,
+        tool_link: str,
+        *,
+        base_link: str = "",
+        link_radii: tuple[float, ...] | None = None,
+        tool_radius: float = 0.025,
+        tool_length: float = 0.05,
+        start: tuple[float, ...] | None = None,
+        base_position: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        base_yaw: float = 0.0,
+        dh: tuple[DHJoint, ...] | None = None,
+        device: str | torch.device = "cpu",
+    ):
+        self.urdf = urdf
+        self.tool_link = tool_link
+        self.device = torch.device(device)
+        try:
+            self.chain = pk.build_serial_chain_from_urdf(urdf, tool_link, base_link).to(device=self.device)
+        except (KeyError, ValueError, AttributeError) as error:
+            raise ValueError(f"cannot build a serial chain to tool link {tool_link!r}: {error}") from None
+        self.joint_names = list(self.chain.get_joint_parameter_names())
+        self.n_joints = len(self.joint_names)
+        if self.n_joints == 0:
+            raise ValueError(f"the chain to {tool_link!r} has no moving joint")
+        lower, upper = self.chain.get_joint_limits()
+        self.joint_lower = torch.tensor(lower, dtype=torch.float32, device=self.device)  # (n,)
+        self.joint_upper = torch.tensor(upper, dtype=torch.float32, device=self.device)  # (n,)
+        self._steps = self._serial_steps()
+
+        # Start pose
+        if start is None:
+            start_q = (self.joint_lower + self.joint_upper) / 2
+        else:
+            if len(start) != self.n_joints:
+                raise ValueError(f"start has {len(start)} values, the arm has {self.n_joints} joints")
+            start_q = torch.tensor(start, dtype=torch.float32, device=self.device)
+        if bool(((start_q < self.joint_lower) | (start_q > self.joint_upper)).any()):
+            raise ValueError("start configuration lies outside the joint limits")
+        self.start_q = start_q
+
+        # Base pose in the world
+        self.base_position = torch.tensor(base_position, dtype=torch.float32, device=self.device)
+        c, s = math.cos(base_yaw), math.sin(base_yaw)
+        self.base_yaw = float(base_yaw)
+        self.base_rotation = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], device=self.device)
+
+        # Link capsules: consecutive joint origins that can separate, plus the tool capsule
+        radii = link_radii if link_radii is not None else (0.02,) * self.n_joints
+        if len(radii) != self.n_joints:
+            raise ValueError(f"link_radii has {len(radii)} values, the arm has {self.n_joints} links")
+        if min(radii) <= 0 or tool_radius <= 0 or tool_length < 0:
+            raise ValueError("link radii and tool radius must be > 0 and tool_length >= 0")
+        self._capsule_links = [i for i in range(self.n_joints) if self._link_length(i) > 1e-9]
+        self.link_radii = torch.tensor(
+            [radii[i] for i in self._capsule_links] + [tool_radius], dtype=torch.float32, device=self.device
+        )  # (L,) with L = capsule links + tool
+        self._radii_by_link = tuple(float(r) for r in radii)
+        self.tool_radius = float(tool_radius)
+        self.tool_length = float(tool_length)
+        self.dh = dh
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def paper(cls, **kwargs) -> "Arm":
+        """The paper's 4-DOF picking arm from its D-H table (SPEC §1), start pose (0°, −60°, 120°, 0°)."""
+        kwargs.setdefault("link_radii", PAPER_LINK_RADII)
+        kwargs.setdefault("start", PAPER_START)
+        return cls.from_dh(PAPER_DH, **kwargs)
+
+    @classmethod
+    def from_dh(cls, table: tuple[DHJoint, ...], **kwargs) -> "Arm":
+        """An arm from a standard D-H table, through a generated URDF."""
+        return cls(dh_to_urdf(table), "tool", dh=tuple(table), **kwargs)
+
+    @classmethod
+    def from_urdf(cls, path: str | Path, tool_link: str, **kwargs) -> "Arm":
+        """An arm from a URDF file; ``tool_link`` is the link whose origin is the tool point."""
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"URDF file not found: {path}")
+        return cls(path.read_text(), tool_link, **kwargs)
+
+    # ------------------------------------------------------------------ kinematics
+    def joint_positions(self, q: torch.Tensor) -> torch.Tensor:
+        """Every joint origin and the tool point in the world frame (fused forward kinematics).
+
+        Args:
+            q: Joint angles (rad), shape ``(..., n_joints)``.
+
+        Returns:
+            Positions, shape ``(..., n_joints + 1, 3)``: joint 1 … joint n origins, then the tool point.
+        """
+        lead = q.shape[:-1]
+        rotation = self.base_rotation.expand(*lead, 3, 3)
+        position = self.base_position.expand(*lead, 3)
+        points = []
+        for step in self._steps:
+            position = position + (rotation @ step.offset_translation.unsqueeze(-1)).squeeze(-1)
+            rotation = rotation @ step.offset_rotation
+            if step.joint_index < 0:
+                continue
+            points.append(position)
+            angle = q[..., step.joint_index]
+            c, s = torch.cos(angle).unsqueeze(-1), torch.sin(angle).unsqueeze(-1)
+            if step.axis_is_z:
+                x, y, z = rotation[..., :, 0], rotation[..., :, 1], rotation[..., :, 2]
+                rotation = torch.stack((c * x + s * y, c * y - s * x, z), dim=-1)
+            else:
+                rotation = rotation @ _axis_angle_matrix(step.axis, c, s)
+        points.append(position)
+        return torch.stack(points, dim=-2)
+
+    def joint_positions_reference(self, q: torch.Tensor) -> torch.Tensor:
+        """Same as :meth:`joint_positions`, computed by ``pytorch_kinematics`` (slow, for checks)."""
+        lead = q.shape[:-1]
+        flat = q.reshape(-1, self.n_joints)
+        frames = self.chain.forward_kinematics(flat, end_only=False)
+        names = [self._joint_child[name] for name in self.joint_names] + [self.tool_link]
+        # A joint's origin is its child link's origin before the joint turns, which is where
+        # pytorch_kinematics places the child frame (rotation about the joint axis keeps the origin).
+        points = torch.stack([frames[name].get_matrix()[:, :3, 3] for name in names], dim=-2)
+        world = points @ self.base_rotation.T + self.base_position
+        return world.reshape(*lead, self.n_joints + 1, 3)
+
+    def link_segments(self, q: torch.Tensor, joint_positions: torch.Tensor | None = None) -> torch.Tensor:
+        """End points of every link capsule, tool capsule last.
+
+        Args:
+            q: Joint angles, ``(..., n_joints)``.
+            joint_positions: Output of :meth:`joint_positions` for ``q``, if already computed.
+
+        Returns:
+            Segments, shape ``(..., L, 2, 3)`` (start, end), matching :attr:`link_radii`.
+        """
+        points = self.joint_positions(q) if joint_positions is None else joint_positions
+        return self.segments_from_points(points)
+
+    def segments_from_points(self, points: torch.Tensor) -> torch.Tensor:
+        """Link capsule segments ``(..., L, 2, 3)`` from joint positions ``(..., n_joints + 1, 3)``."""
+        links = self._capsule_links
+        starts = points[..., links, :]
+        ends = points[..., [i + 1 for i in links], :]
+        tool = points[..., -1, :]
+        direction = tool - points[..., -2, :]
+        direction = direction / direction.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        tool_start = tool - self.tool_length * direction
+        starts = torch.cat((starts, tool_start.unsqueeze(-2)), dim=-2)
+        ends = torch.cat((ends, tool.unsqueeze(-2)), dim=-2)
+        return torch.stack((starts, ends), dim=-2)
+
+    @property
+    def n_capsules(self) -> int:
+        """Number of capsules ``L`` (moving links plus the tool)."""
+        return len(self._capsule_links) + 1
+
+    @property
+    def reach(self) -> float:
+        """Upper bound of the tool point's distance from the base (m)."""
+        return float(sum(step.offset_translation.norm() for step in self._steps))
+
+    def clamp(self, q: torch.Tensor) -> torch.Tensor:
+        """Joint angles clamped into the joint limits."""
+        return torch.maximum(torch.minimum(q, self.joint_upper), self.joint_lower)
+
+    def within_limits(self, q: torch.Tensor) -> torch.Tensor:
+        """Whether each configuration ``(..., n)`` lies inside the joint limits → ``(...)`` bool."""
+        return ((q >= self.joint_lower) & (q <= self.joint_upper)).all(dim=-1)
+
+    # ------------------------------------------------------------------ inverse kinematics
+    @property
+    def has_closed_form_inverse(self) -> bool:
+        """True when the arm has the paper's structure: a yaw joint, then three parallel pitch joints."""
+        dh = self.dh
+        return (
+            dh is not None
+            and len(dh) == 4
+            and abs(dh[0].a) < 1e-12
+            and abs(abs(dh[0].alpha) - math.pi / 2) < 1e-9
+            and all(abs(row.alpha) < 1e-9 for row in dh[1:3])
+            and all(abs(row.d) < 1e-12 for row in dh[1:])
+        )
+
+    def inverse(
+        self,
+        point: torch.Tensor,
+        reference: torch.Tensor | None = None,
+        approach_samples: int = 36,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Closed-form inverse kinematics of the tool point (Pieper arm: yaw joint + planar 3-link).
+
+        The 4-DOF arm has one redundant degree of freedom for a point target: the approach angle
+        ``φ = θ2 + θ3 + θ4`` of the last link in the arm's plane. For each of ``approach_samples``
+        values of ``φ``, both elbow branches and both base headings, the planar 2-link problem is solved
+        in closed form; of the solutions inside the joint limits, the one nearest ``reference`` is kept.
+
+        Args:
+            point: Tool point targets in the world frame, ``(..., 3)``.
+            reference: Configuration to stay near, ``(..., n)`` or ``(n,)``; defaults to the start pose.
+            approach_samples: Number of approach angles tried.
+
+        Returns:
+            ``(q, valid)``: joint angles ``(..., 4)`` and ``(...)`` bool, False where no solution lies
+            inside the limits (``q`` is then the start pose).
+        """
+        if not self.has_closed_form_inverse:
+            raise NotImplementedError(
+                "closed-form inverse kinematics exists only for arms with the paper's structure "
+                "(a yaw joint followed by three parallel pitch joints)"
+            )
+        d1 = self.dh[0].d
+        a2, a3, a4 = (self.dh[i].a for i in (1, 2, 3))
+        sign = 1.0 if self.dh[0].alpha > 0 else -1.0
+        local = (point - self.base_position) @ self.base_rotation  # (..., 3) in the arm's base frame
+        lead = local.shape[:-1]
+
+        # Candidates: approach angle × elbow branch × heading
+        phi = torch.linspace(-math.pi, math.pi, approach_samples + 1, device=point.device)[:-1]
+        heading = torch.atan2(local[..., 1], local[..., 0])  # (...)
+        planar_r = torch.hypot(local[..., 0], local[..., 1])
+        theta1 = torch.stack((heading, _wrap(heading + math.pi)), dim=-1)  # (..., 2)
+        reach_x = torch.stack((planar_r, -planar_r), dim=-1)  # (..., 2)
+        height = (local[..., 2] - d1) * sign
+        wrist_x = reach_x.unsqueeze(-1) - a4 * torch.cos(phi)  # (..., 2, P)
+        wrist_y = height[..., None, None] - a4 * torch.sin(phi)  # (..., 1, P)
+        cos3 = (wrist_x**2 + wrist_y**2 - a2**2 - a3**2) / (2 * a2 * a3)
+        reachable = cos3.abs() <= 1.0
+        elbow = torch.acos(cos3.clamp(-1.0, 1.0))
+        theta3 = torch.stack((elbow, -elbow), dim=-1)  # (..., 2, P, 2)
+        theta2 = torch.atan2(wrist_y, wrist_x).unsqueeze(-1) - torch.atan2(
+            a3 * torch.sin(theta3), a2 + a3 * torch.cos(theta3)
+        )
+        theta2 = _wrap(theta2)
+        theta4 = _wrap(phi[:, None] - theta2 - theta3)
+        theta1 = theta1[..., :, None, None].expand_as(theta2)
+        candidates = torch.stack((theta1, theta2, theta3, theta4), dim=-1)  # (..., 2, P, 2, 4)
+        candidates = candidates.reshape(*lead, -1, 4)
+        reachable = reachable.unsqueeze(-1).expand(*reachable.shape, 2).reshape(*lead, -1)
+
+        # Keep the valid candidate nearest the reference configuration
+        ref = self.start_q if reference is None else reference
+        ref = ref.expand(*lead, 4) if ref.dim() == 1 else ref
+        valid = reachable & self.within_limits(candidates)
+        cost = (candidates - ref.unsqueeze(-2)).abs().sum(dim=-1)
+        cost = torch.where(valid, cost, torch.full_like(cost, float("inf")))
+        best = cost.argmin(dim=-1, keepdim=True)
+        q = torch.gather(candidates, -2, best.unsqueeze(-1).expand(*lead, 1, 4)).squeeze(-2)
+        found = valid.any(dim=-1)
+        q = torch.where(found.unsqueeze(-1), q, self.start_q.expand(*lead, 4))
+        return q, found
+
+    # ------------------------------------------------------------------ internals
+    def _serial_steps(self) -> list[_FrameStep]:
+        """The chain's frames from root to tool, as (offset, joint) steps for the fused kinematics."""
+        steps = []
+        self._joint_child = {}
+        frame = self.chain._root
+        while True:
+            joint = frame.joint
+            if joint.joint_type not in ("fixed", "revolute", "continuous"):
+                raise ValueError(f"joint {joint.name!r} is {joint.joint_type}; only revolute and fixed joints are supported")
+            if joint.offset is None:
+                matrix = torch.eye(4, device=self.device)
+            else:
+                matrix = joint.offset.get_matrix()[0].to(self.device, torch.float32)
+            if frame.link.offset is not None:
+                link = frame.link.offset.get_matrix()[0]
+                if not torch.allclose(link, torch.eye(4, device=link.device), atol=1e-9):
+                    raise ValueError(f"link {frame.link.name!r} has an inertial/visual offset the arm model does not support")
+            index = self.joint_names.index(joint.name) if joint.joint_type != "fixed" else -1
+            if index >= 0:
+                self._joint_child[joint.name] = frame.name.strip("\n")
+            axis = joint.axis.to(self.device, torch.float32)
+            axis = axis / axis.norm().clamp_min(1e-12)
+            steps.append(
+                _FrameStep(
+                    offset_rotation=matrix[:3, :3].contiguous(),
+                    offset_translation=matrix[:3, 3].contiguous(),
+                    joint_index=index,
+                    axis=axis,
+                    axis_is_z=bool(torch.allclose(axis, torch.tensor([0.0, 0.0, 1.0], device=self.device))),
+                )
+            )
+            if not frame.children:
+                break
+            frame = frame.children[0]
+        return steps
+
+    def _link_length(self, link: int) -> float:
+        """Length of link ``link`` (from joint ``link`` to the next joint or the tool): constant in q."""
+        revolute = [i for i, step in enumerate(self._steps) if step.joint_index >= 0]
+        first = revolute[link]
+        last = revolute[link + 1] if link + 1 < len(revolute) else len(self._steps)
+        # Offsets after the joint up to the next joint origin; rotations do not change a length
+        # only when all the intermediate translations are zero, which is what we test for.
+        return float(sum(self._steps[i].offset_translation.norm() for i in range(first + 1, min(last + 1, len(self._steps)))))
+
+    def to(self, device: str | torch.device) -> "Arm":
+        """A copy of the arm on ``device``."""
+        return Arm(
+            self.urdf,
+            self.tool_link,
+            link_radii=self._radii_by_link,
+            tool_radius=self.tool_radius,
+            tool_length=self.tool_length,
+            start=tuple(self.start_q.tolist()),
+            base_position=tuple(self.base_position.tolist()),
+            base_yaw=self.base_yaw,
+            dh=self.dh,
+            device=device,
+        )
+
+def _wrap(angle: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped into (−π, π]."""
+    return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
+
+
+def _axis_angle_matrix(axis: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices ``(..., 3, 3)`` about a fixed unit ``axis`` with cosines/sines ``(..., 1)``."""
+    x, y, z = axis
+    k = torch.tensor([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], device=axis.device)
+    outer = torch.outer(axis, axis)
+    eye = torch.eye(3, device=axis.device)
+    c = c.unsqueeze(-1)
+    s = s.unsqueeze(-1)
+    return c * eye + s * k + (1 - c) * outer

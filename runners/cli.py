@@ -1,0 +1,44 @@
+"""The ``multipick`` command: one subcommand per runner, one clear line on bad input."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from runners import bench, play
+
+COMMANDS = {
+    "play": (play, "run episodes and print their outcome and reward breakdown"),
+    "bench": (bench, "measure env-steps/s of the batched world and the PettingZoo loop"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every subcommand."""
+    parser = argparse.ArgumentParser(prog="multipick", description="Cooperating grape-picking arms trained with deep RL.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        module.add_arguments(sub.add_parser(name, help=help_text, description=help_text))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs a subcommand; bad input ends with one line on stderr and exit status 2."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    module, _ = COMMANDS[args.command]
+    try:
+        return module.run(args)
+    except ValueError as error:
+        print(f"multipick {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"multipick {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

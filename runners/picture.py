@@ -1,0 +1,100 @@
+"""A side-view SVG of an episode: the deck, obstacles, target, the arm's start and end poses, the tool trail."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from multipick.world.world import World
+
+WIDTH, HEIGHT, SCALE = 640, 420, 800.0  # pixels, pixels per metre
+ORIGIN = (120.0, 150.0)  # pixel position of the world origin
+
+
+def _xy(point) -> tuple[float, float]:
+    """World (x, z) → SVG pixels (a view along −y)."""
+    return ORIGIN[0] + SCALE * float(point[0]), ORIGIN[1] - SCALE * float(point[2])
+
+
+def _hull(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Convex hull of 2-D points (monotone chain)."""
+    points = sorted(set(points))
+    if len(points) <= 2:
+        return points
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for p in points:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(points):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return lower[:-1] + upper[:-1]
+
+
+def side_view_svg(world: World, index: int, start_points: torch.Tensor, trail: list, title: str) -> str:
+    """The SVG document of world ``index``.
+
+    Args:
+        world: The world (its current pose is drawn as the end pose).
+        index: Which world.
+        start_points: Joint points of the start pose, ``(A, n + 1, 3)``.
+        trail: Tool points visited, a list of ``(A, 3)`` tensors.
+        title: Caption.
+    """
+    parts = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{HEIGHT}" viewBox="0 0 {WIDTH} {HEIGHT}">',
+        '<rect width="100%" height="100%" fill="#fbfaf5"/>',
+    ]
+    deck = ORIGIN[1] - SCALE * world.scene.ground_z
+    parts.append(f'<rect x="0" y="{deck:.1f}" width="{WIDTH}" height="{HEIGHT - deck:.1f}" fill="#d9cfb8"/>')
+    parts.append(f'<text x="10" y="{deck + 18:.1f}" font-family="sans-serif" font-size="12" fill="#6b5d3f">platform deck</text>')
+    # Obstacles as the outline of their projected corners
+    signs = torch.tensor([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=torch.float32)
+    obstacles = world.obstacles
+    for k in range(obstacles.centre.shape[1]):
+        if not bool(obstacles.present[index, k]):
+            continue
+        corners = obstacles.centre[index, k] + (signs * obstacles.half_extents[index, k]) @ obstacles.rotation[index, k].T
+        hull = _hull([_xy(c) for c in corners])
+        colour = "#6fbf4a" if bool(obstacles.flexible[index, k]) else "#8a5a32"
+        points = " ".join(f"{x:.1f},{y:.1f}" for x, y in hull)
+        parts.append(f'<polygon points="{points}" fill="{colour}" fill-opacity="0.75" stroke="#3b2a18" stroke-width="0.8"/>')
+    # Arms: start pose faint, end pose solid
+    for pose, opacity in ((start_points, 0.3), (world.joint_points[index], 1.0)):
+        for a in range(pose.shape[0]):
+            points = " ".join(f"{x:.1f},{y:.1f}" for x, y in (_xy(p) for p in pose[a]))
+            parts.append(
+                f'<polyline points="{points}" fill="none" stroke="#2f5d9b" stroke-opacity="{opacity}" '
+                'stroke-width="12" stroke-linecap="round" stroke-linejoin="round"/>'
+            )
+    # Tool trail and target
+    for a in range(world.num_arms):
+        points = " ".join(f"{x:.1f},{y:.1f}" for x, y in (_xy(p[a]) for p in trail))
+        parts.append(f'<polyline points="{points}" fill="none" stroke="#d1495b" stroke-width="2" stroke-dasharray="4 3"/>')
+    tx, ty = _xy(world.stem_point[index])
+    parts.append(f'<circle cx="{tx:.1f}" cy="{ty:.1f}" r="6" fill="#7b2d8b"/>')
+    parts.append(f'<text x="{tx + 9:.1f}" y="{ty - 8:.1f}" font-family="sans-serif" font-size="12">stem point</text>')
+    parts.append(f'<text x="10" y="20" font-family="sans-serif" font-size="14">{title}</text>')
+    legend = [("#8a5a32", "rigid obstacle"), ("#6fbf4a", "flexible obstacle"), ("#d1495b", "tool trail")]
+    for i, (colour, label) in enumerate(legend):
+        y = 40 + 18 * i
+        parts.append(f'<rect x="10" y="{y - 10}" width="12" height="12" fill="{colour}"/>')
+        parts.append(f'<text x="28" y="{y}" font-family="sans-serif" font-size="12">{label}</text>')
+    parts.append("</svg>")
+    return "\n".join(parts) + "\n"
+
+
+def write_svg(path: str | Path, document: str) -> None:
+    """Writes the document atomically."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    temporary = target.with_suffix(target.suffix + ".tmp")
+    temporary.write_text(document)
+    temporary.replace(target)

@@ -1,0 +1,28 @@
+"""Task ``pick``: the picker drives its cutter from the start pose to the stem cutting point.
+
+Success: the tool point within ``tol`` of the stem, no collision, inside the step limit (300 by
+default). The paper's 95.5 % picking success is measured on this task.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from multipick.env.config import TaskConfig
+from multipick.env.task import Task
+
+
+@dataclass
+class PickConfig(TaskConfig):
+    """The ``pick`` task: one agent, the paper's arm, obstacles near the path."""
+
+    name: str = "pick"
+    """Task name."""
+    agents: tuple[str, ...] = ("picker",)
+    """The picker alone."""
+
+
+class PickTask(Task):
+    """One arm reaching a stem among obstacles (all of the behaviour is the base :class:`Task`)."""
+
+    config_class = PickConfig

@@ -1,0 +1,84 @@
+"""Reward terms with hand-computed values."""
+
+import pytest
+import torch
+
+from multipick.rewards import terms
+
+
+def _t(*values):
+    return torch.tensor([list(values)])
+
+
+# ---------------------------------------------------------------------- guidance
+def test_beating_the_best_distance_rewards_and_falling_behind_penalises():
+    reward, best, reached = terms.guidance(_t(0.15, 0.25), _t(0.2, 0.2), tol=0.01, k1=10.0, k2=7.0)
+    assert reward.tolist()[0] == pytest.approx([0.5, -0.5])
+    assert best.tolist()[0] == pytest.approx([0.15, 0.2])
+    assert not reached.any()
+
+
+def test_reaching_within_tol_pays_k2():
+    reward, best, reached = terms.guidance(_t(0.009, 0.011), _t(0.02, 0.02), tol=0.01, k1=10.0, k2=7.0)
+    assert reward.tolist()[0] == pytest.approx([7.0, 0.09])
+    assert reached.tolist() == [[True, False]]
+
+
+# ---------------------------------------------------------------------- obstacles
+def _link_and_box(box_centre, move):
+    """One link along x from (0,0,0) to (0.1,0,0), radius 0.02; an axis-aligned box of half-width 0.02."""
+    before = torch.tensor([0.05, 0.0, 0.0]).view(1, 1, 1, 1, 3)  # closest point, mid-link
+    after = before + torch.tensor(move).view(1, 1, 1, 1, 3)
+    return dict(
+        closest_before=before,
+        closest_after=after,
+        link_centre=torch.tensor([0.05, 0.0, 0.0]).view(1, 1, 1, 3),
+        link_half_axis=torch.tensor([0.05, 0.0, 0.0]).view(1, 1, 1, 3),
+        link_radius=torch.tensor([0.02]),
+        obstacle_centre=torch.tensor(box_centre).view(1, 1, 3),
+        obstacle_support=torch.full((1, 1, 3), 0.02),
+    )
+
+
+def _directional(geometry, k_r=0.01, rho=0.1, eps=0.005, clip=10.0):
+    return terms.obstacle_directional(**geometry, k_r=k_r, rho=rho, eps=eps, clip=clip).item()
+
+
+def test_moving_toward_an_obstacle_in_its_corridor_is_penalised():
+    # Gap along z: 0.1 − 0.02 (box) − 0.02 (link radius) = 0.06 → −k_r / 0.06
+    assert _directional(_link_and_box([0.05, 0.0, 0.1], [0.0, 0.0, 0.002])) == pytest.approx(-0.01 / 0.06, rel=1e-5)
+
+
+def test_moving_away_or_parallel_costs_nothing_under_the_directional_term():
+    assert _directional(_link_and_box([0.05, 0.0, 0.1], [0.0, 0.0, -0.002])) == 0.0  # away
+    assert _directional(_link_and_box([0.05, 0.0, 0.1], [0.002, 0.0, 0.0])) == 0.0  # parallel, along x
+    assert _directional(_link_and_box([0.05, 0.0, 0.1], [0.0, 0.002, 0.0])) == 0.0  # parallel, along y
+
+
+def test_the_same_moves_cost_under_classic_apf():
+    # Capsule–box distance 0.06 < rho = 0.1: k_r (1/0.06 − 1/0.1), whatever the motion.
+    penalty = terms.obstacle_apf(torch.full((1, 1, 1, 1), 0.06), k_r=0.01, rho=0.1, eps=0.005, clip=10.0).item()
+    assert penalty == pytest.approx(-0.01 * (1 / 0.06 - 1 / 0.1), rel=1e-5)
+    assert terms.obstacle_apf(torch.full((1, 1, 1, 1), 0.2), k_r=0.01, rho=0.1, eps=0.005, clip=10.0).item() == 0.0
+
+
+def test_an_obstacle_outside_the_corridor_or_beyond_rho_costs_nothing():
+    assert _directional(_link_and_box([0.3, 0.0, 0.1], [0.0, 0.0, 0.002])) == 0.0  # beside the corridor
+    assert _directional(_link_and_box([0.05, 0.0, 0.3], [0.0, 0.0, 0.002])) == 0.0  # gap 0.26 > rho
+
+
+def test_directional_penalty_is_clipped_and_uses_eps():
+    # Gap along z: 0.042 − 0.04 = 0.002 < eps → 1 / eps = 200; k_r 200 → 40 000, clipped to 3
+    touching = _link_and_box([0.05, 0.0, 0.042], [0.0, 0.0, 0.002])
+    assert _directional(touching, k_r=0.01) == pytest.approx(-2.0, rel=1e-5)
+    assert _directional(touching, k_r=200.0, clip=3.0) == pytest.approx(-3.0)
+
+
+# ---------------------------------------------------------------------- collisions and time
+def test_collision_pays_k_obs_and_flexible_contact_is_proportional():
+    reward = terms.collision(torch.tensor([[True, False]]), torch.tensor([[0.0, 0.01]]), k_obs=-10.0, k_flex=-20.0)
+    assert reward.tolist()[0] == pytest.approx([-10.0, -0.2])
+
+
+def test_time_penalty_scales_with_the_start_distance():
+    assert terms.time_penalty(_t(0.2, 0.4), k_t=-0.001).tolist()[0] == pytest.approx([-0.005, -0.0025])

@@ -1,0 +1,105 @@
+"""The arm model: D-H chain, fused forward kinematics, inverse kinematics, limits."""
+
+import math
+
+import pytest
+import torch
+
+from multipick import Arm
+from multipick.robot.urdf import PAPER_DH, dh_to_urdf
+
+# A 3-joint arm with joints about y and x, offsets in every direction (not of the paper's structure).
+OTHER_URDF = """<?xml version="1.0"?>
+<robot name="other">
+  <link name="root"/><link name="a"/><link name="b"/><link name="c"/><link name="hand"/>
+  <joint name="j1" type="revolute"><parent link="root"/><child link="a"/>
+    <origin xyz="0.1 0 0.05" rpy="0 0 0.3"/><axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="a"/><child link="b"/>
+    <origin xyz="0 0.02 0.2" rpy="0.2 0 0"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+  <joint name="j3" type="revolute"><parent link="b"/><child link="c"/>
+    <origin xyz="0.25 0 0" rpy="0 0.1 0"/><axis xyz="1 1 0"/><limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+  <joint name="tool" type="fixed"><parent link="c"/><child link="hand"/><origin xyz="0.1 0 0.01" rpy="0 0 0"/></joint>
+</robot>
+"""
+
+
+def test_start_pose_matches_the_paper_geometry():
+    arm = Arm.paper()
+    points = arm.joint_positions(arm.start_q)
+    assert points.shape == (5, 3)
+    assert torch.allclose(points[-1], torch.tensor([0.315, 0.0, 0.0779]), atol=1e-4)
+    assert points[2, 2] == pytest.approx(-0.27 * math.sin(math.pi / 3), abs=1e-5)  # elbow below the base
+
+
+def test_fused_kinematics_matches_pytorch_kinematics_batched():
+    arm = Arm.paper()
+    generator = torch.Generator().manual_seed(0)
+    q = torch.rand(64, 2, 4, generator=generator) * (arm.joint_upper - arm.joint_lower) + arm.joint_lower
+    fused = arm.joint_positions(q)
+    assert fused.shape == (64, 2, 5, 3)
+    assert (fused - arm.joint_positions_reference(q)).abs().max() < 1e-5
+
+
+def test_any_urdf_arm_matches_pytorch_kinematics(tmp_path):
+    path = tmp_path / "other.urdf"
+    path.write_text(OTHER_URDF)
+    arm = Arm.from_urdf(path, tool_link="hand", base_position=(0.1, -0.2, 0.3), base_yaw=0.5)
+    assert arm.n_joints == 3
+    q = torch.rand(100, 3) * 4 - 2
+    assert (arm.joint_positions(q) - arm.joint_positions_reference(q)).abs().max() < 1e-5
+    assert not arm.has_closed_form_inverse
+    with pytest.raises(NotImplementedError):
+        arm.inverse(torch.zeros(3))
+
+
+def test_generated_urdf_file_round_trips(tmp_path):
+    path = tmp_path / "paper.urdf"
+    path.write_text(dh_to_urdf(PAPER_DH))
+    from_file = Arm.from_urdf(path, tool_link="tool", start=(0.0, -math.pi / 3, 2 * math.pi / 3, 0.0))
+    q = torch.rand(20, 4) - 0.5
+    assert torch.allclose(from_file.joint_positions(q), Arm.paper().joint_positions(q), atol=1e-6)
+
+
+def test_inverse_kinematics_round_trip_inside_limits():
+    arm = Arm.paper()
+    generator = torch.Generator().manual_seed(1)
+    q = torch.rand(2000, 4, generator=generator) * (arm.joint_upper - arm.joint_lower) + arm.joint_lower
+    tool = arm.joint_positions(q)[:, -1]
+    solution, valid = arm.inverse(tool)
+    assert valid.float().mean() > 0.97  # the approach angle is sampled, so a few edge poses are missed
+    assert arm.within_limits(solution[valid]).all()
+    error = (arm.joint_positions(solution)[:, -1] - tool).norm(dim=-1)
+    assert error[valid].max() < 1e-4
+
+
+def test_inverse_kinematics_rejects_unreachable_points():
+    arm = Arm.paper()
+    _, valid = arm.inverse(torch.tensor([[2.0, 0.0, 0.0], [0.0, 0.0, 0.7]]))
+    assert not valid.any()
+
+
+def test_joint_limits_are_enforced_by_clamp():
+    arm = Arm.paper()
+    q = torch.tensor([[10.0, -10.0, 10.0, -10.0]])
+    clamped = arm.clamp(q)
+    assert torch.equal(clamped[0], torch.stack((arm.joint_upper[0], arm.joint_lower[1], arm.joint_upper[2], arm.joint_lower[3])))
+    assert arm.within_limits(clamped).all()
+
+
+def test_capsules_skip_links_of_zero_length_and_end_at_the_tool():
+    arm = Arm.paper()
+    segments = arm.link_segments(arm.start_q)
+    assert segments.shape == (4, 2, 3)  # links 2, 3, 4 and the cutter; link 1 has zero length
+    assert torch.allclose(segments[-1, 1], arm.joint_positions(arm.start_q)[-1])
+    assert arm.link_radii.tolist() == pytest.approx([0.025, 0.02, 0.02, 0.025])
+
+
+def test_bad_inputs_are_clear_errors(tmp_path):
+    with pytest.raises(ValueError, match="URDF file not found"):
+        Arm.from_urdf(tmp_path / "missing.urdf", tool_link="tool")
+    path = tmp_path / "other.urdf"
+    path.write_text(OTHER_URDF)
+    with pytest.raises(ValueError, match="tool link"):
+        Arm.from_urdf(path, tool_link="nowhere")
+    with pytest.raises(ValueError, match="start"):
+        Arm.paper(start=(0.0, 0.0))
