@@ -26,11 +26,20 @@ def make_env(task: str = "pick", *, seed: int | None = None, **overrides):
     return MultiPickParallelEnv(make_task(task, **overrides), seed=seed)
 
 
-def make_vec_env(task: str = "pick", num_envs: int = 1024, *, device: str = "cpu", seed: int | None = None, **overrides):
+def make_vec_env(
+    task: str = "pick",
+    num_envs: int = 1024,
+    *,
+    device: str = "cpu",
+    seed: int | None = None,
+    compile: bool = False,
+    **overrides,
+):
     """The batched environment: ``num_envs`` worlds of ``task`` as torch tensors on ``device``.
 
     World ``i`` has seed ``seed + i`` (``seed`` defaults to 0), so it reproduces ``make_env(task,
-    seed=seed + i)``.
+    seed=seed + i)``. With ``compile=True`` the step's hot path is fused by ``torch.compile``
+    (several times faster for thousands of worlds, after a first step that compiles it).
 
     Raises:
         ValueError: as :func:`make_env`, and for ``num_envs < 1``.
@@ -40,4 +49,6 @@ def make_vec_env(task: str = "pick", num_envs: int = 1024, *, device: str = "cpu
 
     if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
         raise ValueError(f"num_envs={num_envs!r} must be an integer >= 1")
-    return VecEnv(make_task(task, **overrides), num_envs=num_envs, device=device, seed=0 if seed is None else seed)
+    return VecEnv(
+        make_task(task, **overrides), num_envs=num_envs, device=device, seed=0 if seed is None else seed, compile=compile
+    )

@@ -24,6 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=3.0, help="timed seconds per measurement (default: 3)")
     parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    parser.add_argument(
+        "--eager", action="store_true", help="step the batched world without torch.compile (compiled by default)"
+    )
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH")
 
 
@@ -41,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     rows = [measure_single(args.task, args.obstacles, args.seconds)]
     for count in worlds:
-        rows.append(measure_batched(args.task, count, args.obstacles, args.seconds, args.device))
+        rows.append(measure_batched(args.task, count, args.obstacles, args.seconds, args.device, not args.eager))
     single = rows[0]["agent_steps_per_s"]
     for row in rows:
         row["speedup_vs_single"] = row["agent_steps_per_s"] / single
@@ -63,16 +66,16 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def measure_batched(task: str, worlds: int, obstacles: int, seconds: float, device: str) -> dict:
+def measure_batched(task: str, worlds: int, obstacles: int, seconds: float, device: str, compile: bool) -> dict:
     """Random-action steps of ``worlds`` batched worlds (finished worlds reset in place, as in training)."""
-    env = multipick.make_vec_env(task, num_envs=worlds, device=device, seed=0, num_obstacles=obstacles)
+    env = multipick.make_vec_env(task, num_envs=worlds, device=device, seed=0, compile=compile, num_obstacles=obstacles)
     generator = torch.Generator(device="cpu").manual_seed(0)
     pool = [
         {agent: (torch.rand(worlds, env.action_dim, generator=generator) * 2 - 1).to(device) for agent in env.agents}
         for _ in range(16)
     ]
     env.reset()
-    for i in range(5):
+    for i in range(30):  # warm-up: compiles the step and the reset for the shapes they meet
         env.step(pool[i % len(pool)])
     steps, start = 0, time.perf_counter()
     while True:
@@ -83,7 +86,7 @@ def measure_batched(task: str, worlds: int, obstacles: int, seconds: float, devi
             break
     rate = steps * worlds / elapsed
     return {
-        "mode": "batched",
+        "mode": "compiled" if compile else "batched",
         "worlds": worlds,
         "agents": len(env.agents),
         "env_steps_per_s": rate,

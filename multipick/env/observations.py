@@ -27,9 +27,18 @@ class ObservationBuilder:
         observation_set: 'default', 'minimal', 'paper' or 'full'.
         nearest_obstacles: Number of obstacles ``M`` in an agent's observation.
         max_steps: Episode step limit (for the time feature of the full set).
+        compile: Fuse the observation into one kernel with ``torch.compile``.
     """
 
-    def __init__(self, world: World, agents: tuple[str, ...], observation_set: str, nearest_obstacles: int, max_steps: int):
+    def __init__(
+        self,
+        world: World,
+        agents: tuple[str, ...],
+        observation_set: str,
+        nearest_obstacles: int,
+        max_steps: int,
+        compile: bool = False,
+    ):
         self.world = world
         self.agents = agents
         self.observation_set = observation_set
@@ -41,6 +50,12 @@ class ObservationBuilder:
         self.agent_low, self.agent_high = low, high  # (D,)
         clow, chigh = self._critic_bounds()
         self.critic_low, self.critic_high = clow, chigh  # (Dc,)
+        role = torch.zeros(len(agents), len(ROLE_SLOTS), device=world.device)
+        for i, agent in enumerate(agents):
+            role[i, ROLE_SLOTS.index(agent)] = 1.0
+        self.role = role  # (A, 2) one-hot role of each agent
+        if compile:
+            self.agent_observations = torch.compile(self.agent_observations)
 
     # ------------------------------------------------------------------ sizes and bounds
     @property
@@ -131,15 +146,12 @@ class ObservationBuilder:
             else:
                 span = world.joint_upper - world.joint_lower
                 margin = 2 * (q - world.joint_lower) / span - 1
-                role = torch.zeros(A, len(ROLE_SLOTS), device=world.device)
-                for i, agent in enumerate(self.agents):
-                    role[i, ROLE_SLOTS.index(agent)] = 1.0
                 parts += [
                     margin,
                     tool,
                     best_distance.unsqueeze(-1),
                     torch.nn.functional.one_hot(phase, len(PHASES)).to(q.dtype),
-                    role.expand(B, A, -1),
+                    self.role.expand(B, A, -1),
                     obstacle.flatten(2),
                 ]
                 parts += self._other_arm(q, tool)

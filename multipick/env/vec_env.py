@@ -7,6 +7,7 @@ import torch
 from multipick.env.observations import ObservationBuilder
 from multipick.env.task import Task
 from multipick.rewards import terms
+from multipick.rewards.motion import motion_terms
 from multipick.world.world import World
 
 REWARD_TERMS = ("goal", "obstacle", "time", "collision", "team")
@@ -29,9 +30,13 @@ class VecEnv:
         seed: Run seed (world ``i`` has seed ``seed + i``).
         autoreset: Reset finished worlds inside ``step`` (True for training; the PettingZoo
             wrapper turns it off and resets on request).
+        compile: Fuse the step's kinematics, distances, rewards and observations with
+            ``torch.compile`` (worth it for large batches; the first step then takes a while).
     """
 
-    def __init__(self, task: Task, num_envs: int, device="cpu", seed: int = 0, autoreset: bool = True):
+    def __init__(
+        self, task: Task, num_envs: int, device="cpu", seed: int = 0, autoreset: bool = True, compile: bool = False
+    ):
         self.task = task
         self.config = config = task.config
         self.agents = tuple(config.agents)
@@ -39,10 +44,11 @@ class VecEnv:
         self.num_envs = num_envs
         self.device = torch.device(device)
         self.autoreset = autoreset
-        self.world = World(task.make_arms(), config.scene, num_envs, seed=seed, device=self.device)
+        self.world = World(task.make_arms(), config.scene, num_envs, seed=seed, device=self.device, compile=compile)
         self.observer = ObservationBuilder(
-            self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps
+            self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps, compile=compile
         )
+        self._motion_terms = torch.compile(motion_terms) if compile else motion_terms
         B, A, n = num_envs, len(self.agents), self.world.n_joints
         dev = self.device
         self.steps = torch.zeros(B, dtype=torch.int64, device=dev)
@@ -127,27 +133,23 @@ class VecEnv:
 
         # Reward terms
         targets = self.task.targets(world)
-        distance = (targets - world.tool_point).norm(dim=-1)  # (B, A)
-        goal, self.best_distance, reached = terms.guidance(distance, self.best_distance, cfg.tol, cfg.k1, cfg.k2)
-        if cfg.obstacle_reward == "directional":
-            obstacle = terms.obstacle_directional(
-                *_closest_points(capsules_before, world.link_capsules, param_before),
-                (capsules_before[..., 0, :] + capsules_before[..., 1, :]) / 2,
-                (capsules_before[..., 1, :] - capsules_before[..., 0, :]) / 2,
-                world.link_radii,
-                world.obstacles.centre,
-                world.obstacle_support,
-                cfg.k_r,
-                cfg.rho,
-                cfg.eps,
-                cfg.obstacle_clip,
-            )
-        else:
-            obstacle = terms.obstacle_apf(world.obstacle_gap, cfg.k_r, cfg.rho, cfg.eps, cfg.obstacle_clip)
+        goal, obstacle, time, self.best_distance, reached = self._motion_terms(
+            self.config.rewards,
+            capsules_before,
+            world.link_capsules,
+            param_before,
+            world.obstacle_gap,
+            world.link_radii,
+            world.obstacles.centre,
+            world.obstacle_support,
+            world.tool_point,
+            targets,
+            self.best_distance,
+            self.start_distance,
+        )
         collided, penetration = world.contacts()
         collided = collided.any(dim=-1, keepdim=True).expand_as(collided)  # a contact ends it for every agent
         collision = terms.collision(collided, penetration, cfg.k_obs, cfg.k_flex)
-        time = terms.time_penalty(self.start_distance, cfg.k_t)
         success, target_changed, team = self.task.advance(world, reached & ~collided)
         step_terms = torch.stack((goal, obstacle, time, collision, team), dim=-1)  # (B, A, T)
         reward = step_terms.sum(dim=-1)
@@ -205,20 +207,3 @@ class VecEnv:
                 info["episode"] = agent_episode
             infos[agent] = info
         return infos
-
-
-def _closest_points(before: torch.Tensor, after: torch.Tensor, param: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The link point closest to each obstacle before the step, and where the step took it.
-
-    Args:
-        before: Capsule segments before the step, ``(B, A, L, 2, 3)``.
-        after: Capsule segments after the step, ``(B, A, L, 2, 3)``.
-        param: Segment parameter of the closest point before the step, ``(B, A, L, K)``.
-
-    Returns:
-        Two ``(B, A, L, K, 3)`` tensors.
-    """
-    t = param.unsqueeze(-1)
-    point_before = before[..., 0, :].unsqueeze(-2) + t * (before[..., 1, :] - before[..., 0, :]).unsqueeze(-2)
-    point_after = after[..., 0, :].unsqueeze(-2) + t * (after[..., 1, :] - after[..., 0, :]).unsqueeze(-2)
-    return point_before, point_after

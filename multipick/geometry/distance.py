@@ -31,8 +31,6 @@ __all__ = [
     "segment_segment_distance",
 ]
 
-# Smallest |direction component| (m) used when dividing by a segment's direction in the box frame.
-_MIN_DIRECTION = 1e-9
 # Golden-section ratio (sqrt(5) - 1) / 2: the bracket shrinks by this factor per iteration.
 _GOLDEN = 0.6180339887498949
 
@@ -69,7 +67,7 @@ def _norm0(x: torch.Tensor) -> torch.Tensor:
     (``torch.linalg.vector_norm`` over an outer dim is very slow on CPU.)
     """
     squared = (x * x).sum(0)
-    return squared.clamp_min(torch.finfo(x.dtype).tiny).sqrt_().mul_(squared.sign())
+    return squared.clamp_min(torch.finfo(x.dtype).tiny).sqrt() * squared.sign()
 
 
 def _segment_in_box_frame(
@@ -79,27 +77,27 @@ def _segment_in_box_frame(
     rotation: torch.Tensor,
     half_extents: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Segment start offset ``a`` and direction ``b`` in the box frame, (3, *batch) each, and
-    the half extents ``h``, (3, *batch) after broadcasting."""
+    """Segment start offset ``a`` and direction ``b`` in the box frame, (3, *batch) each, and the
+    half extents ``h``, (3, ...) broadcastable to (3, *batch)."""
     batch = _batch_shape(
         seg_start.shape[:-1], seg_end.shape[:-1], centre.shape[:-1], rotation.shape[:-2], half_extents.shape[:-1]
     )
     ndim = len(batch)
     start = _components(seg_start, ndim)
     axes = _components(rotation, ndim, trailing=2)  # [e, k]: world axis e of box axis k
-    a = _to_box_frame(start - _components(centre, ndim), axes)
-    b = _to_box_frame(_components(seg_end, ndim) - start, axes)
-    return a, b, _components(half_extents, ndim).expand(3, *batch)
+    a = _to_box_frame(start - _components(centre, ndim), axes).expand(3, *batch)
+    b = _to_box_frame(_components(seg_end, ndim) - start, axes).expand(3, *batch)
+    return a, b, _components(half_extents, ndim)
 
 
 # ------------------------------------------------------------------ point – box
 def point_obb_signed_distance(
     point: torch.Tensor, centre: torch.Tensor, rotation: torch.Tensor, half_extents: torch.Tensor
 ) -> torch.Tensor:
-    """Signed Euclidean distance from a point to an oriented box (negative inside).
+    """Signed Euclidean distance from points to oriented boxes (negative inside).
 
-    Outside the box this is the distance to the box; inside it is ``max_k(|q_k| - h_k)`` (minus
-    the distance to the nearest face), with ``q`` the point in the box frame.
+    Outside a box this is the Euclidean distance to it; inside it is ``max_k(|q_k| - h_k)``
+    (minus the distance to the nearest face), with ``q`` the point in the box frame.
 
     Args:
         point: Points, (..., 3).
@@ -110,15 +108,14 @@ def point_obb_signed_distance(
     Returns:
         Signed distance (m), (...), the broadcast batch shape.
     """
-    # Point in the box frame
+    # Excess of the point over each face pair, in the box frame
     batch = _batch_shape(point.shape[:-1], centre.shape[:-1], rotation.shape[:-2], half_extents.shape[:-1])
-    offset = _components(point, batch) - _components(centre, batch)
-    q = _to_box_frame(offset, _rotation_components(rotation, batch)).abs_() - _components(half_extents, batch)
+    ndim = len(batch)
+    offset = _components(point, ndim) - _components(centre, ndim)
+    q = _to_box_frame(offset, _components(rotation, ndim, trailing=2)).abs() - _components(half_extents, ndim)
 
     # Outside part (Euclidean) plus inside part (nearest face)
-    outside = torch.linalg.vector_norm(q.clamp_min(0.0), dim=0)
-    inside = torch.maximum(torch.maximum(q[0], q[1]), q[2]).clamp_max(0.0)
-    return outside + inside
+    return _norm0(q.clamp_min(0.0)) + q.amax(0).clamp_max(0.0)
 
 
 def obb_support_half_widths(rotation: torch.Tensor, half_extents: torch.Tensor) -> torch.Tensor:
@@ -139,46 +136,53 @@ def _closest_segment_parameter(a: torch.Tensor, b: torch.Tensor, h: torch.Tensor
     """Exact minimiser over t in [0, 1] of the squared distance from ``a + t b`` to the box [-h, h].
 
     ``f(t) = sum_k max(0, |a_k + t b_k| - h_k)^2`` is convex and piecewise quadratic; its
-    derivative ``f'(t) / 2 = sum_k b_k e_k(t)``, with ``e = p - clamp(p, -h, h)`` the signed excess
-    of ``p = a + t b`` outside the slabs, is monotone and piecewise linear with breakpoints where
-    ``a_k + t b_k = ±h_k``. The root is bracketed between the breakpoints (clamped to [0, 1]), and
-    on the bracket f' is one linear piece whose root is found exactly.
+    derivative ``f'(t) / 2 = sum_k b_k e_k(t)``, with ``e = p - clamp(p, -h, h)`` the signed
+    excess of ``p = a + t b`` over the slabs, is monotone and piecewise linear with breakpoints
+    where ``a_k + t b_k = ±h_k``. The root is bracketed between consecutive breakpoints (clamped
+    to [0, 1]); there f' is one linear piece, whose root follows exactly from its value and slope
+    at the middle of the bracket. ``e`` is exactly 0 inside a slab, so plateaus of f (segments
+    crossing the box or running parallel to a face) give exact zeros, not rounding noise.
 
     Args:
         a: Segment start in the box frame, (3, *batch).
         b: Segment direction in the box frame, (3, *batch).
-        h: Half extents, (3, *batch).
+        h: Half extents, broadcastable to (3, *batch).
 
     Returns:
         The closest parameter t, (*batch).
     """
     neg_h = -h
 
-    # Breakpoints: parameters where each slab is entered or left, clamped to the segment
-    b_safe = torch.copysign(b.abs().clamp_min(_MIN_DIRECTION), b)  # its weight b^2 vanishes where replaced
-    breakpoints = torch.stack((neg_h, h)).sub_(a).div_(b_safe).clamp_(0.0, 1.0).flatten(0, 1)  # (6, *batch)
+    # Breakpoints t = (±h - a) / b, clamped to the segment. Where b_k = 0 they are ±inf (clamped)
+    # or NaN (set to 0): extra candidates are harmless, since that axis's weight b_k^2 is 0.
+    faces = torch.stack((h, neg_h))  # (2, 3, ...)
+    neg_inv_b = b.reciprocal().neg_()
+    breakpoints = (a + faces).mul_(neg_inv_b).nan_to_num_(nan=0.0).clamp_(0.0, 1.0).flatten(0, 1)  # (6, *batch)
+    del neg_inv_b
 
-    # Half the derivative f'/2 = b · e at every breakpoint
-    p = torch.addcmul(a.unsqueeze(1), breakpoints.unsqueeze(0), b.unsqueeze(1))  # (3, 6, *batch)
-    excess = p - p.clamp(neg_h.unsqueeze(1), h.unsqueeze(1))
-    slope = excess.mul_(b.unsqueeze(1)).sum(0)  # (6, *batch)
+    # Half the derivative, f'/2 = b · e, at every breakpoint; one axis at a time (small temporaries)
+    slope = breakpoints  # replaced at k == 0
+    for k in range(3):
+        p = torch.addcmul(a[k], breakpoints, b[k])  # (6, *batch)
+        excess = p.sub_(p.clamp(neg_h[k], h[k]))
+        slope = excess.mul_(b[k]) if k == 0 else slope.addcmul_(excess, b[k])
 
-    # Bracket [lower, upper]: the last breakpoint with f' < 0 (or 0) and the first with f' >= 0 (or 1).
-    # Breakpoints with f' >= 0 are shifted down by 2 so that a single min/max separates the two sets.
+    # Bracket [lower, upper]: the last breakpoint with f' < 0 (else 0) and the first with f' >= 0
+    # (else 1). Those with f' >= 0 are shifted down by 2 so that one max and one min separate them.
     rising = slope.sign_().add_(1.0).clamp_max_(1.0)  # 1 where f' >= 0, else 0
     shifted = breakpoints.sub_(rising, alpha=2.0)  # (6, *batch)
-    shifted_min, shifted_max = torch.aminmax(shifted, dim=0)
-    lower = shifted_max.clamp_min_(0.0)
-    upper = shifted_min.add_(2.0).clamp_max_(1.0)
+    lower = shifted.amax(0).clamp_min_(0.0)
+    upper = shifted.amin(0).add_(2.0).clamp_max_(1.0)
+    del rising, shifted, slope
 
-    # f' is linear on the bracket: evaluate value and slope at its middle, step to the root
+    # f' is linear on the bracket: from its value and slope at the middle, step to the root
     middle = (lower + upper).mul_(0.5)
-    p_mid = torch.addcmul(a, middle, b)  # (3, *batch)
-    excess_mid = p_mid - p_mid.clamp(neg_h, h)
-    slope_mid = (excess_mid * b).sum(0)
-    curvature = excess_mid.sign_().mul_(b).square_().sum(0)  # sum of b_k^2 over axes outside their slab
-    step = slope_mid / curvature.clamp_min(torch.finfo(curvature.dtype).tiny)
-    return (middle - step).clamp(lower, upper)
+    p = torch.addcmul(a, middle, b)  # (3, *batch)
+    excess = p.sub_(p.clamp(neg_h, h))
+    slope_mid = (excess * b).sum(0)
+    curvature = excess.sign_().mul_(b).square_().sum(0)  # sum of b_k^2 over the axes outside their slab
+    step = slope_mid.div_(curvature.clamp_min_(torch.finfo(curvature.dtype).tiny))
+    return middle.sub_(step).clamp_(lower, upper)
 
 
 def segment_obb_distance(
@@ -191,8 +195,8 @@ def segment_obb_distance(
     """Exact Euclidean distance between segments and solid oriented boxes.
 
     The segment is ``P(t) = seg_start + t (seg_end - seg_start)``, t in [0, 1]. In the box frame
-    the squared distance is a convex piecewise quadratic of t whose minimiser is found exactly
-    (no iterations), so the result is exact up to floating-point rounding. Degenerate
+    the squared distance is a convex piecewise quadratic of t, whose minimiser is found in closed
+    form (no iterations), so the result is exact up to floating-point rounding. Degenerate
     (zero-length) segments and segments parallel to faces are handled; where several t are
     closest (a segment crossing the box, or running parallel to a face) one of them is returned.
 
@@ -207,15 +211,14 @@ def segment_obb_distance(
         distance: Distance (m), 0 where segment and box intersect, (...).
         t: Parameter of the segment's closest point, in [0, 1], (...), without gradient.
     """
-    a, b, h = _segment_in_box_frame(seg_start, seg_end, centre, rotation, half_extents)  # (3, *batch) each
+    a, b, h = _segment_in_box_frame(seg_start, seg_end, centre, rotation, half_extents)  # (3, *batch)
 
     # Closest parameter (searched without gradient; the distance's gradient stays exact)
     t = _closest_segment_parameter(a.detach(), b.detach(), h.detach())
 
     # Distance of the closest point to the box
     p = torch.addcmul(a, t, b)  # (3, *batch)
-    distance = torch.linalg.vector_norm((p.abs() - h).clamp_min(0.0), dim=0)
-    return distance, t
+    return _norm0((p.abs() - h).clamp_min(0.0)), t
 
 
 def segment_obb_penetration(
@@ -228,15 +231,16 @@ def segment_obb_penetration(
 ) -> torch.Tensor:
     """Depth of the deepest point of each segment inside its box, ``max(0, -min_t sdf(P(t)))``.
 
-    Inside the box the signed distance equals ``max_k(|q_k| - h_k)``, and outside that maximum is
-    below the signed distance, so both have the same negative minimum; the maximum is convex in t
-    and cheaper, so it is minimised instead, by golden-section search over t in [0, 1] with a
-    fixed number of iterations (plus the two end points).
+    Inside the box the signed distance equals ``m(p) = max_k(|p_k| - h_k)`` (p in the box frame);
+    outside, ``m`` is below the signed distance but positive, so both have the same negative
+    minimum over the segment. ``m`` is convex in t and cheaper, so it is minimised instead, by
+    golden-section search over t in [0, 1] with a fixed number of iterations; the two end points
+    are evaluated too.
 
     Error bound: the bracket shrinks by 0.618 per iteration and the signed distance is 1-Lipschitz
     in arc length, so the returned depth underestimates the true depth by at most
-    ``segment_length * 0.618**iterations`` (16 iterations: 4.6e-4 per metre of segment), and it
-    is exact where the deepest point is an end point or lies on a plateau the search reaches.
+    ``segment_length * 0.618**iterations`` (16 iterations: 4.6e-4 per metre of segment), and it is
+    exact where the deepest point is an end point. It never overestimates (up to rounding).
 
     Args:
         seg_start: Segment start points, (..., 3).
@@ -249,37 +253,42 @@ def segment_obb_penetration(
     Returns:
         Penetration depth (m) >= 0, 0 where the segment does not enter the box, (...).
     """
-    a, b, h = _segment_in_box_frame(seg_start, seg_end, centre, rotation, half_extents)  # (3, *batch) each
+    a, b, h = _segment_in_box_frame(seg_start, seg_end, centre, rotation, half_extents)  # (3, *batch)
     a0, b0, h0 = a.detach(), b.detach(), h.detach()
 
-    def excess_at(t: torch.Tensor) -> torch.Tensor:
-        return _max_axis_excess(torch.addcmul(a0, t, b0), h0)
+    def face_excess(t: torch.Tensor) -> torch.Tensor:  # m(P(t)), (*batch)
+        return torch.addcmul(a0, t, b0).abs_().sub_(h0).amax(0)
 
-    # Initial bracket [0, 1] with its two golden interior points
+    # Bracket [low, low + width] (the width G^n is the same everywhere) and the values at its two
+    # golden interior points x1 = low + (1 - G) width and x2 = low + G width
     low = torch.zeros_like(a0[0])
-    high = torch.ones_like(low)
-    x1 = torch.full_like(low, 1.0 - _GOLDEN)
-    x2 = torch.full_like(low, _GOLDEN)
-    f1, f2 = excess_at(x1), excess_at(x2)
+    width = 1.0
+    f1 = face_excess(low + (1.0 - _GOLDEN))
+    f2 = face_excess(low + _GOLDEN)
 
     # Golden-section iterations, branch-free: left = 1 keeps [low, x2], left = 0 keeps [x1, high]
     for _ in range(iterations):
-        left = (f2 - f1).sign_().clamp_min_(0.0)
-        low = torch.lerp(x1, low, left)
-        high = torch.lerp(high, x2, left)
-        kept_x, kept_f = torch.lerp(x2, x1, left), torch.lerp(f2, f1, left)
-        width = high - low
-        new_x = torch.lerp(low + _GOLDEN * width, high - _GOLDEN * width, left)
-        new_f = excess_at(new_x)
-        x1, f1 = torch.lerp(kept_x, new_x, left), torch.lerp(kept_f, new_f, left)
-        x2, f2 = torch.lerp(new_x, kept_x, left), torch.lerp(new_f, kept_f, left)
+        left = (f2 - f1).sign_().clamp_min_(0.0)  # 1 where f1 < f2
+        low = torch.add(low, left, alpha=-(1.0 - _GOLDEN) * width).add_((1.0 - _GOLDEN) * width)
+        width *= _GOLDEN
+        # The kept interior point becomes x2 (left) or x1 (right); evaluate the other one
+        new_x = torch.add(low, left, alpha=-(2.0 * _GOLDEN - 1.0) * width).add_(_GOLDEN * width)
+        new_f = face_excess(new_x)
+        kept_f = torch.lerp(f2, f1, left)
+        f1, f2 = torch.lerp(kept_f, new_f, left), torch.lerp(new_f, kept_f, left)
 
-    # Deepest of the interior points and the end points, re-evaluated with gradient
-    ends = (low.new_zeros(()), low.new_ones(()))
-    ts = torch.stack((x1, x2, *(e.expand_as(low) for e in ends)))  # (4, *batch)
-    fs = torch.stack((f1, f2, excess_at(ts[2]), excess_at(ts[3])))
-    t_deepest = ts.gather(0, fs.argmin(0, keepdim=True)).squeeze(0)
-    return (-_max_axis_excess(torch.addcmul(a, t_deepest, b), h)).clamp_min(0.0)
+    # Deepest of the two interior points and the two end points (running minimum: argmin over an
+    # outer dim is slow on CPU), re-evaluated with gradient
+    deepest, f_deepest = low + (1.0 - _GOLDEN) * width, f1
+    for t_other, f_other in (
+        (low + _GOLDEN * width, f2),
+        (torch.zeros_like(low), face_excess(torch.zeros_like(low))),
+        (torch.ones_like(low), face_excess(torch.ones_like(low))),
+    ):
+        deeper = (f_deepest - f_other).sign_().clamp_min_(0.0)  # 1 where the other is deeper
+        deepest = torch.lerp(deepest, t_other, deeper)
+        f_deepest = torch.minimum(f_deepest, f_other)
+    return torch.addcmul(a, deepest, b).abs().sub(h).amax(0).neg().clamp_min(0.0)
 
 
 def capsule_obb_distance(
@@ -290,7 +299,7 @@ def capsule_obb_distance(
     rotation: torch.Tensor,
     half_extents: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Gap between capsules (segment axis and radius) and oriented boxes.
+    """Gap between capsules (axis segment and radius) and oriented boxes.
 
     Args:
         seg_start: Capsule axis start points, (..., 3).
@@ -301,8 +310,8 @@ def capsule_obb_distance(
         half_extents: Box half extents, (..., 3).
 
     Returns:
-        gap: Axis–box distance minus the radius (m), (...); negative when they overlap, but
-            never below ``-radius`` (use :func:`segment_obb_penetration` for the axis's depth).
+        gap: Axis–box distance minus the radius (m), (...); negative when they overlap, but never
+            below ``-radius`` (:func:`segment_obb_penetration` gives the axis's depth).
         t: Parameter of the axis's closest point, in [0, 1], (...).
     """
     distance, t = segment_obb_distance(seg_start, seg_end, centre, rotation, half_extents)
@@ -310,17 +319,28 @@ def capsule_obb_distance(
 
 
 # ------------------------------------------------------------------ segment – segment
+def _cross0(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Cross product of component-first vectors, (3, *batch)."""
+    return torch.stack(
+        (
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        )
+    )
+
+
 def segment_segment_distance(
     p0: torch.Tensor, p1: torch.Tensor, q0: torch.Tensor, q1: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Exact distance between segments ``P(s) = p0 + s (p1 - p0)`` and ``Q(t) = q0 + t (q1 - q0)``.
 
-    Ericson, Real-Time Collision Detection §5.1.9, without branches: the closest points of the
-    infinite lines (s clamped), then t for that s (clamped), then s for that t (clamped). The
-    line solution uses cross products, ``s = ((d2 × r) · n) / |n|^2`` with ``n = d1 × d2``, which
-    avoids the cancellation of ``a e - b^2`` for nearly parallel segments; for parallel and
-    degenerate segments every s is optimal after the two projections, so no special case is
-    needed.
+    Ericson, Real-Time Collision Detection §5.1.9, without branches: s of the closest points of
+    the infinite lines (clamped), then the best t for that s (clamped), then the best s for that t
+    (clamped). The line solution is computed with cross products,
+    ``s = ((d2 × r) · n) / |n|^2`` with ``n = d1 × d2``, which avoids the cancellation in
+    ``a e - b^2`` for nearly parallel segments. For parallel and degenerate segments every s of
+    the first step is optimal after the two projections, so they need no special case.
 
     Args:
         p0: First segment start points, (..., 3).
@@ -334,28 +354,29 @@ def segment_segment_distance(
         t: Parameter of the closest point on the second segment, in [0, 1], (...), without gradient.
     """
     batch = _batch_shape(p0.shape[:-1], p1.shape[:-1], q0.shape[:-1], q1.shape[:-1])
-    start_p, start_q = _components(p0, batch), _components(q0, batch)
-    d1 = _components(p1, batch) - start_p  # (3, *batch)
-    d2 = _components(q1, batch) - start_q
-    r = start_p - start_q
+    ndim = len(batch)
+    start_p, start_q = _components(p0, ndim), _components(q0, ndim)
+    d1 = _components(p1, ndim) - start_p  # (3, ...)
+    d2 = _components(q1, ndim) - start_q
+    r = (start_p - start_q).expand(3, *batch)  # (3, *batch)
 
     # Closest parameters (searched without gradient; the distance's gradient stays exact)
     with torch.no_grad():
-        tiny = torch.finfo(d1.dtype).tiny
-        a = (d1 * d1).sum(0)  # |d1|^2, (*batch)
+        tiny = torch.finfo(r.dtype).tiny
+        a = (d1 * d1).sum(0)  # |d1|^2
         e = (d2 * d2).sum(0)  # |d2|^2
         b = (d1 * d2).sum(0)
         c = (d1 * r).sum(0)
         f = (d2 * r).sum(0)
-        normal = torch.linalg.cross(d1, d2, dim=0)  # (3, *batch)
-        numerator = (normal * torch.linalg.cross(d2, r, dim=0)).sum(0)
-        s = (numerator / (normal * normal).sum(0).clamp_min(tiny)).clamp_(0.0, 1.0)
-        t = ((b * s + f) / e.clamp_min(tiny)).clamp_(0.0, 1.0)
-        s = ((b * t - c) / a.clamp_min(tiny)).clamp_(0.0, 1.0)
+        normal = _cross0(d1, d2)  # (3, ...)
+        numerator = (normal * _cross0(d2, r)).sum(0)
+        s = numerator.div_((normal * normal).sum(0).clamp_min_(tiny)).clamp_(0.0, 1.0)
+        t = torch.addcmul(f, b, s).div_(e.clamp_min(tiny)).clamp_(0.0, 1.0)
+        s = torch.addcmul(-c, b, t).div_(a.clamp_min(tiny)).clamp_(0.0, 1.0)
 
     # Distance between the closest points
-    gap = torch.addcmul(torch.addcmul(r, s, d1), t, d2, value=-1.0)  # P(s) - Q(t), (3, *batch)
-    return torch.linalg.vector_norm(gap, dim=0), s, t
+    gap = torch.addcmul(r, s, d1).addcmul_(t, d2, value=-1.0)  # P(s) - Q(t), (3, *batch)
+    return _norm0(gap), s, t
 
 
 def capsule_capsule_distance(

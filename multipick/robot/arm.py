@@ -23,6 +23,9 @@ class _FrameStep:
 
     offset_rotation: torch.Tensor  # (3, 3) joint origin rotation in the parent frame
     offset_translation: torch.Tensor  # (3,) joint origin translation in the parent frame
+    translation: tuple[float, float, float]  # the same translation, as numbers
+    rotation_columns: tuple[tuple[float, float, float], ...]  # columns of the offset rotation, as numbers
+    identity_rotation: bool  # the offset does not rotate
     joint_index: int  # index into q, or -1 for a fixed joint
     axis: torch.Tensor  # (3,) unit joint axis in the joint frame
     axis_is_z: bool  # fast path for joints turning about their own z axis
@@ -112,6 +115,7 @@ class Arm:
             [radii[i] for i in self._capsule_links] + [tool_radius], dtype=torch.float32, device=self.device
         )  # (L,) with L = capsule links + tool
         self._radii_by_link = tuple(float(r) for r in radii)
+        self.max_radius = max([float(radii[i]) for i in self._capsule_links] + [float(tool_radius)])
         self.tool_radius = float(tool_radius)
         self.tool_length = float(tool_length)
         self.dh = dh
@@ -147,23 +151,28 @@ class Arm:
         Returns:
             Positions, shape ``(..., n_joints + 1, 3)``: joint 1 … joint n origins, then the tool point.
         """
-        lead = q.shape[:-1]
-        rotation = self.base_rotation.expand(*lead, 3, 3)
-        position = self.base_position.expand(*lead, 3)
+        # The frame is kept as its three axis columns (each (..., 3) or a constant (3,)); the chain's
+        # constant offsets are Python numbers, so each product is a few fused multiply-adds and the
+        # zero entries of the offsets cost nothing.
+        columns = list(self.base_rotation.unbind(-1))
+        position = self.base_position.expand(*q.shape[:-1], 3)
         points = []
         for step in self._steps:
-            position = position + (rotation @ step.offset_translation.unsqueeze(-1)).squeeze(-1)
-            rotation = rotation @ step.offset_rotation
+            position = _add_combination(position, columns, step.translation)
+            if not step.identity_rotation:
+                columns = [_add_combination(None, columns, coefficients) for coefficients in step.rotation_columns]
             if step.joint_index < 0:
                 continue
             points.append(position)
-            angle = q[..., step.joint_index]
-            c, s = torch.cos(angle).unsqueeze(-1), torch.sin(angle).unsqueeze(-1)
+            angle = q[..., step.joint_index].unsqueeze(-1)
+            c, s = torch.cos(angle), torch.sin(angle)
             if step.axis_is_z:
-                x, y, z = rotation[..., :, 0], rotation[..., :, 1], rotation[..., :, 2]
-                rotation = torch.stack((c * x + s * y, c * y - s * x, z), dim=-1)
+                x, y, z = columns
+                columns = [c * x + s * y, c * y - s * x, z]
             else:
-                rotation = rotation @ _axis_angle_matrix(step.axis, c, s)
+                turn = _axis_angle_matrix(step.axis, c, s)  # (..., 3, 3)
+                x, y, z = columns
+                columns = [x * turn[..., 0:1, j] + y * turn[..., 1:2, j] + z * turn[..., 2:3, j] for j in range(3)]
         points.append(position)
         return torch.stack(points, dim=-2)
 
@@ -241,7 +250,7 @@ class Arm:
         self,
         point: torch.Tensor,
         reference: torch.Tensor | None = None,
-        approach_samples: int = 36,
+        approach_samples: int = 24,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Closed-form inverse kinematics of the tool point (Pieper arm: yaw joint + planar 3-link).
 
@@ -332,6 +341,9 @@ class Arm:
                 _FrameStep(
                     offset_rotation=matrix[:3, :3].contiguous(),
                     offset_translation=matrix[:3, 3].contiguous(),
+                    translation=tuple(_clean(v) for v in matrix[:3, 3].tolist()),
+                    rotation_columns=tuple(tuple(_clean(v) for v in column) for column in matrix[:3, :3].T.tolist()),
+                    identity_rotation=bool(torch.allclose(matrix[:3, :3], torch.eye(3, device=self.device), atol=1e-12)),
                     joint_index=index,
                     axis=axis,
                     axis_is_z=bool(torch.allclose(axis, torch.tensor([0.0, 0.0, 1.0], device=self.device))),
@@ -365,6 +377,27 @@ class Arm:
             dh=self.dh,
             device=device,
         )
+
+def _clean(value: float) -> float:
+    """An offset entry with rounding noise (like cos 90°) snapped to 0, ±1."""
+    for exact in (0.0, 1.0, -1.0):
+        if abs(value - exact) < 1e-12:
+            return exact
+    return value
+
+
+def _add_combination(base, columns, coefficients) -> torch.Tensor:
+    """``base + Σ_k coefficients[k] · columns[k]``, skipping zero coefficients (``base`` may be None)."""
+    total = base
+    for column, weight in zip(columns, coefficients):
+        if weight == 0.0:
+            continue
+        term = column if weight == 1.0 else (-column if weight == -1.0 else weight * column)
+        total = term if total is None else total + term
+    if total is None:
+        return torch.zeros_like(columns[0])
+    return total
+
 
 def _wrap(angle: torch.Tensor) -> torch.Tensor:
     """Angles wrapped into (−π, π]."""

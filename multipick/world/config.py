@@ -34,11 +34,11 @@ class SceneConfig:
     """Half-thickness range of flexible obstacles (m)."""
     target_clearance: float = 0.05
     """Smallest gap between an obstacle and the target (m): an obstacle never contains a target."""
-    start_clearance: float = 0.02
+    start_clearance: float = 0.04
     """Smallest gap between an obstacle and the arm in its start pose (m)."""
     goal_clearance: float = 0.005
     """Smallest gap between an obstacle and the arm in its inverse-kinematics pose at the target (m)."""
-    obstacle_candidates: int = 4
+    obstacle_candidates: int = 3
     """Placements tried per obstacle before its slot is left empty."""
 
     # Targets
@@ -50,7 +50,7 @@ class SceneConfig:
     """Range of the target's elevation seen from the shoulder (deg)."""
     min_target_distance: float = 0.1
     """Smallest distance between the start tool point and the target (m)."""
-    target_candidates: int = 8
+    target_candidates: int = 4
     """Target points drawn per reset; the first one inverse kinematics reaches is kept."""
 
     # Platform and motion

@@ -42,7 +42,9 @@ class Obstacles:
         return obb_support_half_widths(self.rotation, self.half_extents)
 
 
-def sample_targets(arm: Arm, config: SceneConfig, keys: torch.Tensor, ground_z: float) -> tuple[torch.Tensor, torch.Tensor]:
+def sample_targets(
+    arm: Arm, config: SceneConfig, keys: torch.Tensor, start_points: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Tool targets that the arm reaches inside its joint limits, with their IK configuration.
 
     Candidates are drawn in a spherical sector in front of the shoulder; the first candidate that
@@ -53,14 +55,13 @@ def sample_targets(arm: Arm, config: SceneConfig, keys: torch.Tensor, ground_z: 
         arm: The arm that must reach the targets.
         config: Scene configuration.
         keys: Stream keys of the worlds being reset, ``(n,)``.
-        ground_z: Deck height.
+        start_points: The arm's joint points in its start pose, ``(n_joints + 1, 3)``.
 
     Returns:
         ``(target, goal_q)``: ``(n, 3)`` points and ``(n, n_joints)`` configurations reaching them.
     """
     n = keys.shape[0]
     device = keys.device
-    start_points = arm.joint_positions(arm.start_q)
     shoulder = start_points[1] if arm.n_joints > 1 else start_points[0]
     start_tool = start_points[-1]
     target = torch.zeros(n, 3, device=device)
@@ -79,8 +80,9 @@ def sample_targets(arm: Arm, config: SceneConfig, keys: torch.Tensor, ground_z: 
         )  # (n, C, 3) in the base frame
         points = shoulder + (radius.unsqueeze(-1) * direction) @ arm.base_rotation.T
         q, reachable = arm.inverse(points)
-        segments = arm.link_segments(q)  # (n, C, L, 2, 3)
-        clears_deck = (segments[..., 2].amin(dim=-1) - arm.link_radii > ground_z).all(dim=-1)
+        # Capsules lie between joint points, so the lowest joint point bounds the pose's lowest surface
+        lowest = arm.joint_positions(q)[..., 2].amin(dim=-1)  # (n, C)
+        clears_deck = lowest - arm.max_radius > config.ground_z
         far_enough = (points - start_tool).norm(dim=-1) >= config.min_target_distance
         valid = reachable & clears_deck & far_enough  # (n, C)
         first = valid.to(torch.int8).argmax(dim=-1)  # index of the first valid candidate

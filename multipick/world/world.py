@@ -30,9 +30,12 @@ class World:
         num_worlds: ``B``.
         seed: Run seed.
         device: Torch device of every tensor.
+        compile: Fuse the move (kinematics and distances) into one kernel with ``torch.compile``.
     """
 
-    def __init__(self, arms: list[Arm], scene: SceneConfig, num_worlds: int, seed: int = 0, device="cpu"):
+    def __init__(
+        self, arms: list[Arm], scene: SceneConfig, num_worlds: int, seed: int = 0, device="cpu", compile: bool = False
+    ):
         if num_worlds < 1:
             raise ValueError(f"num_worlds={num_worlds} must be >= 1")
         if len({(arm.n_joints, arm.n_capsules) for arm in arms}) != 1:
@@ -51,6 +54,19 @@ class World:
         self.joint_upper = torch.stack([arm.joint_upper for arm in self.arms])  # (A, n)
         self.start_q = torch.stack([arm.start_q for arm in self.arms])  # (A, n)
         self.link_radii = torch.stack([arm.link_radii for arm in self.arms])  # (A, L)
+        self._move = torch.compile(self._moved) if compile else self._moved
+        self._draw = torch.compile(self._draw_scenes, dynamic=True) if compile else self._draw_scenes
+        start_points, start_capsules = self._kinematics(self.start_q.unsqueeze(0))
+        self.start_points = start_points[0]  # (A, n + 1, 3) joint points of the start pose
+        self.start_capsules = start_capsules[0]  # (A, L, 2, 3)
+        # Capsules obstacles keep clear of: every arm's start pose, then the picker's goal pose
+        self._keep_clear_radii = torch.cat((self.link_radii.reshape(-1), self.link_radii[0]))
+        self._keep_clear_gaps = torch.cat(
+            (
+                torch.full((A * L,), scene.start_clearance, device=dev),
+                torch.full((L,), scene.goal_clearance, device=dev),
+            )
+        )
 
         # Streams
         self.world_seed = world_seeds(seed, B, dev)  # (B,)
@@ -78,6 +94,7 @@ class World:
         # Contact geometry of the current configuration
         self.obstacle_gap = torch.full((B, A, L, K), FAR, device=dev)  # capsule–obstacle distance
         self.closest_param = torch.zeros(B, A, L, K, device=dev)  # segment parameter of the closest point
+        self.rigid_contact = torch.zeros(B, A, dtype=torch.bool, device=dev)  # touching a rigid obstacle or the deck
 
         self.reset_idx(torch.arange(B, device=dev))
 
@@ -97,39 +114,40 @@ class World:
             return
         keys = stream_keys(self.world_seed[env_ids], self.episode[env_ids])
         self.episode[env_ids] += 1
-        m = env_ids.shape[0]
-        picker = self.arms[0]
-
-        # Bunch and the pose that reaches it
-        stem, goal_q = sample_targets(picker, self.scene, keys, self.scene.ground_z)
+        stem, goal_q, obstacles, gap, param = self._draw(keys)
         self.stem_point[env_ids] = stem
         self.goal_q[env_ids] = goal_q
-
-        # Obstacles: clear of the stem, of every arm's start pose and of the picker's goal pose
-        start_capsules = torch.stack([arm.link_segments(arm.start_q) for arm in self.arms])  # (A, L, 2, 3)
-        goal_capsules = picker.link_segments(goal_q)  # (m, L, 2, 3)
-        keep_clear = torch.cat((start_capsules.reshape(1, -1, 2, 3).expand(m, -1, 2, 3), goal_capsules), dim=1)
-        radii = torch.cat((self.link_radii.reshape(-1), picker.link_radii))
-        gaps = torch.cat(
-            (
-                torch.full((self.num_arms * self.n_capsules,), self.scene.start_clearance, device=self.device),
-                torch.full((self.n_capsules,), self.scene.goal_clearance, device=self.device),
-            )
-        )
-        start_tool = picker.joint_positions(picker.start_q)[-1].expand(m, 3)
-        obstacles = sample_obstacles(self.scene, keys, start_tool, stem, stem.unsqueeze(1), keep_clear, radii, gaps)
         for name in ("centre", "rotation", "half_extents", "flexible", "present"):
             getattr(self.obstacles, name)[env_ids] = getattr(obstacles, name)
         self.obstacle_support[env_ids] = obstacles.support
-
-        # Arms back to the start pose
         self.q[env_ids] = self.start_q
-        points, capsules = self._kinematics(self.q[env_ids])
-        self.joint_points[env_ids] = points
-        self.link_capsules[env_ids] = capsules
-        gap, param = self._obstacle_distance(capsules, env_ids)
+        self.joint_points[env_ids] = self.start_points
+        self.link_capsules[env_ids] = self.start_capsules
         self.obstacle_gap[env_ids] = gap
         self.closest_param[env_ids] = param
+        self.rigid_contact[env_ids] = False  # the start pose keeps clear of obstacles and the deck
+
+    def _draw_scenes(self, keys: torch.Tensor):
+        """New scenes for the streams ``keys`` ``(m,)``: stem points, goal poses, obstacles, start-pose gaps."""
+        m = keys.shape[0]
+        picker = self.arms[0]
+
+        # Bunch and the pose that reaches it
+        stem, goal_q = sample_targets(picker, self.scene, keys, self.start_points[0])
+
+        # Obstacles: clear of the stem, of every arm's start pose and of the picker's goal pose
+        goal_capsules = picker.link_segments(goal_q)  # (m, L, 2, 3)
+        keep_clear = torch.cat((self.start_capsules.reshape(1, -1, 2, 3).expand(m, -1, 2, 3), goal_capsules), dim=1)
+        obstacles = sample_obstacles(
+            self.scene, keys, self.start_points[0, -1].expand(m, 3), stem, stem.unsqueeze(1), keep_clear,
+            self._keep_clear_radii, self._keep_clear_gaps,
+        )  # fmt: skip
+
+        # Contact geometry of the start pose among the new obstacles
+        gap, param = self._capsule_obstacle_distance(
+            self.start_capsules.expand(m, -1, -1, -1, -1), obstacles.centre, obstacles.rotation, obstacles.half_extents
+        )
+        return stem, goal_q, obstacles, gap, param
 
     # ------------------------------------------------------------------ motion
     def move(self, actions: torch.Tensor) -> None:
@@ -138,10 +156,19 @@ class World:
         Args:
             actions: ``(B, A, n)``.
         """
-        step = actions.clamp(-1.0, 1.0) * self.action_step
-        self.q = torch.maximum(torch.minimum(self.q + step, self.joint_upper), self.joint_lower)
-        self.joint_points, self.link_capsules = self._kinematics(self.q)
-        self.obstacle_gap, self.closest_param = self._obstacle_distance(self.link_capsules)
+        obstacles = self.obstacles
+        moved = self._move(self.q, actions, obstacles.centre, obstacles.rotation, obstacles.half_extents, obstacles.flexible)
+        self.q, self.joint_points, self.link_capsules, self.obstacle_gap, self.closest_param, self.rigid_contact = moved
+
+    def _moved(self, q, actions, centre, rotation, half_extents, flexible):
+        """Configuration, joint points, capsules, obstacle distances, closest parameters and rigid contacts after a move."""
+        q = torch.maximum(torch.minimum(q + actions.clamp(-1.0, 1.0) * self.action_step, self.joint_upper), self.joint_lower)
+        points, capsules = self._kinematics(q)
+        gap, param = self._capsule_obstacle_distance(capsules, centre, rotation, half_extents)
+        touching_rigid = (gap < 0) & ~flexible[:, None, None, :]  # (B, A, L, K)
+        deck_gap = (capsules[..., 2].amin(dim=-1) - self.link_radii - self.scene.ground_z).amin(dim=-1)
+        rigid_contact = touching_rigid.flatten(2).any(dim=-1) | (deck_gap < 0)  # (B, A)
+        return q, points, capsules, gap, param, rigid_contact
 
     @property
     def tool_point(self) -> torch.Tensor:
@@ -149,28 +176,20 @@ class World:
         return self.joint_points[..., -1, :]
 
     # ------------------------------------------------------------------ contacts
-    def ground_gap(self) -> torch.Tensor:
-        """Smallest gap between each arm's capsules and the deck, ``(B, A)``."""
-        lowest = self.link_capsules[..., 2].amin(dim=-1)  # (B, A, L)
-        return (lowest - self.link_radii - self.scene.ground_z).amin(dim=-1)
-
     def contacts(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Terminal contacts and flexible penetration of every arm.
+        """Terminal contacts and flexible penetration of every arm after the last move.
 
         Returns:
             ``(collided, flexible_penetration)``: ``(B, A)`` bool — touching a rigid obstacle or the
-            deck (a flexible obstacle outside flexible mode counts as rigid) — and ``(B, A)`` summed
-            penetration depth into flexible obstacles (m), zero outside flexible mode.
+            deck (obstacles are all rigid outside flexible mode) — and ``(B, A)`` summed penetration
+            depth into flexible obstacles (m).
         """
-        touching = self.obstacle_gap < 0  # (B, A, L, K)
-        flexible = self.obstacles.flexible[:, None, None, :]
-        collided = (touching & ~flexible).flatten(2).any(dim=-1) | (self.ground_gap() < 0)
         penetration = torch.zeros(self.num_worlds, self.num_arms, device=self.device)
         if self.scene.flexible:
-            pushed = touching & flexible
+            pushed = (self.obstacle_gap < 0) & self.obstacles.flexible[:, None, None, :]
             if bool(pushed.any()):
                 penetration = self._flexible_penetration(pushed)
-        return collided, penetration
+        return self.rigid_contact, penetration
 
     def _flexible_penetration(self, pushed: torch.Tensor) -> torch.Tensor:
         """Penetration depth of capsules into flexible obstacles, summed per arm, ``(B, A)``."""
@@ -198,18 +217,13 @@ class World:
         capsules = torch.stack([arm.segments_from_points(points[:, i]) for i, arm in enumerate(self.arms)], dim=1)
         return points, capsules
 
-    def _obstacle_distance(self, capsules: torch.Tensor, env_ids: torch.Tensor | None = None):
-        """Capsule–obstacle distances and closest segment parameters, each ``(m, A, L, K)``."""
-        obstacles = self.obstacles
-        select = (lambda x: x) if env_ids is None else (lambda x: x[env_ids])
-        centre = select(obstacles.centre)[:, None, None]  # (m, 1, 1, K, 3)
-        rotation = select(obstacles.rotation)[:, None, None]
-        half = select(obstacles.half_extents)[:, None, None]
+    def _capsule_obstacle_distance(self, capsules, centre, rotation, half_extents):
+        """Distances ``(m, A, L, K)`` between capsules ``(m, A, L, 2, 3)`` and boxes ``(m, K, ...)``."""
         return capsule_obb_distance(
             capsules[..., 0, :].unsqueeze(-2),
             capsules[..., 1, :].unsqueeze(-2),
             self.link_radii[None, :, :, None],
-            centre,
-            rotation,
-            half,
+            centre[:, None, None],
+            rotation[:, None, None],
+            half_extents[:, None, None],
         )

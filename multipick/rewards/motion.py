@@ -1,0 +1,86 @@
+"""The reward terms that follow from one move of the arms: guidance, obstacle repulsion and time.
+
+One pure function of tensors, so that the batched step can compile it into a fused kernel.
+Shapes: ``B`` worlds, ``A`` agents, ``L`` capsules per arm, ``K`` obstacle slots.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from multipick.rewards import terms
+from multipick.rewards.config import RewardConfig
+
+
+def motion_terms(
+    config: RewardConfig,
+    capsules_before: torch.Tensor,
+    capsules_after: torch.Tensor,
+    closest_param_before: torch.Tensor,
+    obstacle_gap_after: torch.Tensor,
+    link_radii: torch.Tensor,
+    obstacle_centre: torch.Tensor,
+    obstacle_support: torch.Tensor,
+    tool_after: torch.Tensor,
+    targets: torch.Tensor,
+    best_distance: torch.Tensor,
+    start_distance: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Guidance, obstacle and time terms of a move.
+
+    Args:
+        config: Reward constants.
+        capsules_before: Capsule segments before the move, ``(B, A, L, 2, 3)``.
+        capsules_after: Capsule segments after the move, ``(B, A, L, 2, 3)``.
+        closest_param_before: Segment parameter of each capsule's point closest to each obstacle
+            before the move, ``(B, A, L, K)``.
+        obstacle_gap_after: Capsule–obstacle distances after the move, ``(B, A, L, K)``.
+        link_radii: ``(A, L)``.
+        obstacle_centre: ``(B, K, 3)``.
+        obstacle_support: Obstacle half-widths along the world axes, ``(B, K, 3)``.
+        tool_after: Tool points after the move, ``(B, A, 3)``.
+        targets: Current targets, ``(B, A, 3)``.
+        best_distance: ``D_min`` before the move, ``(B, A)``.
+        start_distance: ``D_s0``, ``(B, A)``.
+
+    Returns:
+        ``(goal, obstacle, time, new_best_distance, reached)``, each ``(B, A)``.
+    """
+    distance = (targets - tool_after).norm(dim=-1)
+    goal, new_best, reached = terms.guidance(distance, best_distance, config.tol, config.k1, config.k2)
+    if config.obstacle_reward == "directional":
+        point_before, point_after = closest_points(capsules_before, capsules_after, closest_param_before)
+        obstacle = terms.obstacle_directional(
+            point_before,
+            point_after,
+            (capsules_before[..., 0, :] + capsules_before[..., 1, :]) / 2,
+            (capsules_before[..., 1, :] - capsules_before[..., 0, :]) / 2,
+            link_radii,
+            obstacle_centre,
+            obstacle_support,
+            config.k_r,
+            config.rho,
+            config.eps,
+            config.obstacle_clip,
+        )
+    else:
+        obstacle = terms.obstacle_apf(obstacle_gap_after, config.k_r, config.rho, config.eps, config.obstacle_clip)
+    time = terms.time_penalty(start_distance, config.k_t)
+    return goal, obstacle, time, new_best, reached
+
+
+def closest_points(before: torch.Tensor, after: torch.Tensor, param: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The link point closest to each obstacle before the move, and where the move took it.
+
+    Args:
+        before: Capsule segments before the move, ``(B, A, L, 2, 3)``.
+        after: Capsule segments after the move, ``(B, A, L, 2, 3)``.
+        param: Segment parameter of the closest point before the move, ``(B, A, L, K)``.
+
+    Returns:
+        Two ``(B, A, L, K, 3)`` tensors.
+    """
+    t = param.unsqueeze(-1)
+    point_before = before[..., 0, :].unsqueeze(-2) + t * (before[..., 1, :] - before[..., 0, :]).unsqueeze(-2)
+    point_after = after[..., 0, :].unsqueeze(-2) + t * (after[..., 1, :] - after[..., 0, :]).unsqueeze(-2)
+    return point_before, point_after
