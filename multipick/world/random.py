@@ -30,15 +30,16 @@ def stream_keys(world_seed: torch.Tensor, episode: torch.Tensor) -> torch.Tensor
     return _mix32(key ^ _mix32(episode + 0x1B56C4E9))
 
 
-def uniform(keys: torch.Tensor, first_draw: int, count: int) -> torch.Tensor:
+def uniform(keys: torch.Tensor, first_draw: int | torch.Tensor, count: int) -> torch.Tensor:
     """Uniform numbers in ``[0, 1)``, float32, shape ``(*keys.shape, count)``.
 
     Args:
         keys: Stream keys from :func:`stream_keys`, int64, any shape.
-        first_draw: Index of the first draw in each stream (lets callers give each use its own range).
+        first_draw: Index of the first draw in each stream (lets callers give each use its own range);
+            an int or a 0-d int64 tensor.
         count: Number of draws.
     """
-    draws = torch.arange(first_draw, first_draw + count, device=keys.device, dtype=torch.int64)
+    draws = torch.arange(count, device=keys.device, dtype=torch.int64) + first_draw
     bits = _mix32(keys.unsqueeze(-1) ^ _mix32(draws * 0x9E3779B9 + 0x2545F491))
     return (bits >> 8).to(torch.float32) * (1.0 / (1 << 24))
 

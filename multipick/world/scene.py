@@ -21,6 +21,8 @@ from multipick.world.random import uniform
 # take consecutive blocks inside their range).
 _DRAWS = {"target": 0, "count": 4096, "obstacles": 8192}
 _TARGET_ROUNDS = 8
+# Approach angles inverse kinematics tries per target candidate while sampling.
+TARGET_APPROACH_SAMPLES = 16
 # Where empty obstacle slots are parked: far below the deck, never near an arm.
 PARKED_CENTRE = (0.0, 0.0, -100.0)
 PARKED_HALF_EXTENT = 1e-3
@@ -43,61 +45,83 @@ class Obstacles:
 
 
 def sample_targets(
-    arm: Arm, config: SceneConfig, keys: torch.Tensor, start_points: torch.Tensor
+    arm: Arm, config: SceneConfig, keys: torch.Tensor, start_points: torch.Tensor, draw_round=None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Tool targets that the arm reaches inside its joint limits, with their IK configuration.
 
-    Candidates are drawn in a spherical sector in front of the shoulder; the first candidate that
-    inverse kinematics reaches (and whose pose clears the deck, away from the start tool point) is
-    kept. More rounds are drawn for worlds with no valid candidate.
+    Each round draws ``target_candidates`` points per world (see :func:`target_round`); worlds
+    left without a valid candidate draw another round, up to ``_TARGET_ROUNDS``.
 
     Args:
         arm: The arm that must reach the targets.
         config: Scene configuration.
         keys: Stream keys of the worlds being reset, ``(n,)``.
         start_points: The arm's joint points in its start pose, ``(n_joints + 1, 3)``.
+        draw_round: :func:`target_round` or a compiled version of it.
 
     Returns:
         ``(target, goal_q)``: ``(n, 3)`` points and ``(n, n_joints)`` configurations reaching them.
     """
-    n = keys.shape[0]
-    device = keys.device
-    shoulder = start_points[1] if arm.n_joints > 1 else start_points[0]
-    start_tool = start_points[-1]
-    target = torch.zeros(n, 3, device=device)
-    goal_q = arm.start_q.expand(n, arm.n_joints).clone()
-    done = torch.zeros(n, dtype=torch.bool, device=device)
+    draw_round = target_round if draw_round is None else draw_round
     count = config.target_candidates
-    for round_index in range(_TARGET_ROUNDS):
-        u = uniform(keys, _DRAWS["target"] + round_index * count * 3, count * 3).view(n, count, 3)
-        radius = config.target_radius[0] + u[..., 0] * (config.target_radius[1] - config.target_radius[0])
-        azimuth = math.radians(config.target_azimuth_deg) * (2 * u[..., 1] - 1)
-        el_low, el_high = (math.radians(v) for v in config.target_elevation_deg)
-        elevation = el_low + u[..., 2] * (el_high - el_low)
-        direction = torch.stack(
-            (torch.cos(elevation) * torch.cos(azimuth), torch.cos(elevation) * torch.sin(azimuth), torch.sin(elevation)),
-            dim=-1,
-        )  # (n, C, 3) in the base frame
-        points = shoulder + (radius.unsqueeze(-1) * direction) @ arm.base_rotation.T
-        q, reachable = arm.inverse(points)
-        # Capsules lie between joint points, so the lowest joint point bounds the pose's lowest surface
-        lowest = arm.joint_positions(q)[..., 2].amin(dim=-1)  # (n, C)
-        clears_deck = lowest - arm.max_radius > config.ground_z
-        far_enough = (points - start_tool).norm(dim=-1) >= config.min_target_distance
-        valid = reachable & clears_deck & far_enough  # (n, C)
-        first = valid.to(torch.int8).argmax(dim=-1)  # index of the first valid candidate
-        take = valid.any(dim=-1) & ~done
-        rows = torch.arange(n, device=device)
-        target = torch.where(take.unsqueeze(-1), points[rows, first], target)
-        goal_q = torch.where(take.unsqueeze(-1), q[rows, first], goal_q)
-        done = done | take
-        if bool(done.all()):
+    target, goal_q, found = draw_round(arm, config, keys, start_points, torch.zeros((), dtype=torch.int64))
+    for round_index in range(1, _TARGET_ROUNDS):
+        if bool(found.all()):
             return target, goal_q
+        first_draw = torch.tensor(round_index * count * 3, dtype=torch.int64)
+        more_target, more_q, more_found = draw_round(arm, config, keys, start_points, first_draw)
+        take = more_found & ~found
+        target = torch.where(take.unsqueeze(-1), more_target, target)
+        goal_q = torch.where(take.unsqueeze(-1), more_q, goal_q)
+        found = found | take
+    if bool(found.all()):
+        return target, goal_q
     raise RuntimeError(
         "no reachable target found after "
         f"{_TARGET_ROUNDS * count} candidates; the target region (target_radius, target_azimuth_deg, "
         "target_elevation_deg) lies outside the arm's workspace"
     )
+
+
+def target_round(
+    arm: Arm, config: SceneConfig, keys: torch.Tensor, start_points: torch.Tensor, first_draw: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One round of target candidates: the first that inverse kinematics reaches is kept.
+
+    Candidates are drawn in a spherical sector in front of the shoulder; a candidate is valid when
+    inverse kinematics reaches it inside the joint limits, its pose clears the deck, and it lies
+    at least ``min_target_distance`` from the start tool point.
+
+    Returns:
+        ``(target (n, 3), goal_q (n, n_joints), found (n,))``; where nothing was found the target
+        is zero and the pose is the start pose.
+    """
+    n = keys.shape[0]
+    shoulder = start_points[1] if arm.n_joints > 1 else start_points[0]
+    count = config.target_candidates
+    u = uniform(keys, _DRAWS["target"] + first_draw, count * 3).view(n, count, 3)
+    radius = config.target_radius[0] + u[..., 0] * (config.target_radius[1] - config.target_radius[0])
+    azimuth = math.radians(config.target_azimuth_deg) * (2 * u[..., 1] - 1)
+    el_low, el_high = (math.radians(v) for v in config.target_elevation_deg)
+    elevation = el_low + u[..., 2] * (el_high - el_low)
+    direction = torch.stack(
+        (torch.cos(elevation) * torch.cos(azimuth), torch.cos(elevation) * torch.sin(azimuth), torch.sin(elevation)),
+        dim=-1,
+    )  # (n, C, 3) in the base frame
+    points = shoulder + (radius.unsqueeze(-1) * direction) @ arm.base_rotation.T
+    q, reachable = arm.inverse(points, approach_samples=TARGET_APPROACH_SAMPLES)
+    # Capsules lie between joint points, so the lowest joint point bounds the pose's lowest surface
+    lowest = arm.joint_positions(q)[..., 2].amin(dim=-1)  # (n, C)
+    clears_deck = lowest - arm.max_radius > config.ground_z
+    far_enough = (points - start_points[-1]).norm(dim=-1) >= config.min_target_distance
+    valid = reachable & clears_deck & far_enough  # (n, C)
+    first = valid.to(torch.int8).argmax(dim=-1, keepdim=True)  # index of the first valid candidate
+    found = valid.any(dim=-1)
+    target = torch.gather(points, 1, first.unsqueeze(-1).expand(n, 1, 3)).squeeze(1)
+    goal_q = torch.gather(q, 1, first.unsqueeze(-1).expand(n, 1, arm.n_joints)).squeeze(1)
+    target = torch.where(found.unsqueeze(-1), target, torch.zeros_like(target))
+    goal_q = torch.where(found.unsqueeze(-1), goal_q, arm.start_q.expand(n, arm.n_joints))
+    return target, goal_q, found
 
 
 def sample_obstacles(

@@ -10,10 +10,12 @@ from multipick.geometry.distance import capsule_obb_distance, segment_obb_penetr
 from multipick.robot.arm import Arm
 from multipick.world.config import SceneConfig
 from multipick.world.random import stream_keys, world_seeds
-from multipick.world.scene import Obstacles, sample_obstacles, sample_targets
+from multipick.world.scene import Obstacles, sample_obstacles, sample_targets, target_round
 
 # Gap reported for capsule–obstacle pairs beyond any use (observations clip well below it).
 FAR = 10.0
+# Most worlds whose scenes are drawn in one call.
+DRAW_CHUNK = 32
 
 
 class World:
@@ -55,7 +57,10 @@ class World:
         self.start_q = torch.stack([arm.start_q for arm in self.arms])  # (A, n)
         self.link_radii = torch.stack([arm.link_radii for arm in self.arms])  # (A, L)
         self._move = torch.compile(self._moved) if compile else self._moved
-        self._draw = torch.compile(self._draw_scenes, dynamic=True) if compile else self._draw_scenes
+        # Scene draws run on fixed-size chunks of worlds, so a compiled draw never meets a new shape
+        self.draw_chunk = min(num_worlds, DRAW_CHUNK)
+        self._target_round = torch.compile(target_round) if compile else target_round
+        self._draw_obstacles = torch.compile(self._obstacles_for) if compile else self._obstacles_for
         start_points, start_capsules = self._kinematics(self.start_q.unsqueeze(0))
         self.start_points = start_points[0]  # (A, n + 1, 3) joint points of the start pose
         self.start_capsules = start_capsules[0]  # (A, L, 2, 3)
@@ -114,7 +119,7 @@ class World:
             return
         keys = stream_keys(self.world_seed[env_ids], self.episode[env_ids])
         self.episode[env_ids] += 1
-        stem, goal_q, obstacles, gap, param = self._draw(keys)
+        stem, goal_q, obstacles, gap, param = self._draw_scenes(keys)
         self.stem_point[env_ids] = stem
         self.goal_q[env_ids] = goal_q
         for name in ("centre", "rotation", "half_extents", "flexible", "present"):
@@ -128,26 +133,38 @@ class World:
         self.rigid_contact[env_ids] = False  # the start pose keeps clear of obstacles and the deck
 
     def _draw_scenes(self, keys: torch.Tensor):
-        """New scenes for the streams ``keys`` ``(m,)``: stem points, goal poses, obstacles, start-pose gaps."""
+        """New scenes for the streams ``keys`` ``(m,)``: stem points, goal poses, obstacles, start-pose gaps.
+
+        The worlds are drawn in chunks of :attr:`draw_chunk` (the last one padded by repeating its
+        last key), so that the compiled draws always see the same shapes.
+        """
+        m, chunk = keys.shape[0], self.draw_chunk
+        padded = torch.cat((keys, keys[-1:].expand((-m) % chunk)))
+        parts = []
+        for start in range(0, padded.shape[0], chunk):
+            block = padded[start : start + chunk]
+            stem, goal_q = sample_targets(self.arms[0], self.scene, block, self.start_points[0], self._target_round)
+            parts.append((stem, goal_q, *self._draw_obstacles(block, stem, goal_q)))
+        stem, goal_q, centre, rotation, half, flexible, present, gap, param = (
+            torch.cat(field)[:m] for field in zip(*parts)
+        )
+        return stem, goal_q, Obstacles(centre, rotation, half, flexible, present), gap, param
+
+    def _obstacles_for(self, keys: torch.Tensor, stem: torch.Tensor, goal_q: torch.Tensor):
+        """Obstacles of new scenes, clear of the stem, every arm's start pose and the picker's goal
+        pose, and the start pose's contact geometry among them."""
         m = keys.shape[0]
-        picker = self.arms[0]
-
-        # Bunch and the pose that reaches it
-        stem, goal_q = sample_targets(picker, self.scene, keys, self.start_points[0])
-
-        # Obstacles: clear of the stem, of every arm's start pose and of the picker's goal pose
-        goal_capsules = picker.link_segments(goal_q)  # (m, L, 2, 3)
+        goal_capsules = self.arms[0].link_segments(goal_q)  # (m, L, 2, 3)
         keep_clear = torch.cat((self.start_capsules.reshape(1, -1, 2, 3).expand(m, -1, 2, 3), goal_capsules), dim=1)
         obstacles = sample_obstacles(
             self.scene, keys, self.start_points[0, -1].expand(m, 3), stem, stem.unsqueeze(1), keep_clear,
             self._keep_clear_radii, self._keep_clear_gaps,
         )  # fmt: skip
-
-        # Contact geometry of the start pose among the new obstacles
         gap, param = self._capsule_obstacle_distance(
             self.start_capsules.expand(m, -1, -1, -1, -1), obstacles.centre, obstacles.rotation, obstacles.half_extents
         )
-        return stem, goal_q, obstacles, gap, param
+        o = obstacles
+        return o.centre, o.rotation, o.half_extents, o.flexible, o.present, gap, param
 
     # ------------------------------------------------------------------ motion
     def move(self, actions: torch.Tensor) -> None:
