@@ -8,13 +8,21 @@ import torch
 
 from multipick.world.world import World
 
-WIDTH, HEIGHT, SCALE = 640, 420, 800.0  # pixels, pixels per metre
-ORIGIN = (120.0, 150.0)  # pixel position of the world origin
+WIDTH, HEIGHT, MARGIN = 640, 420, 30  # pixels
 
 
-def _xy(point) -> tuple[float, float]:
-    """World (x, z) → SVG pixels (a view along −y)."""
-    return ORIGIN[0] + SCALE * float(point[0]), ORIGIN[1] - SCALE * float(point[2])
+class _View:
+    """World (x, z) → SVG pixels: a view along −y, fitted around the given points."""
+
+    def __init__(self, points: torch.Tensor):
+        low, high = points.amin(dim=0), points.amax(dim=0)
+        span_x, span_z = float(high[0] - low[0]) or 1.0, float(high[2] - low[2]) or 1.0
+        self.scale = min((WIDTH - 2 * MARGIN) / span_x, (HEIGHT - 2 * MARGIN - 40) / span_z)
+        self.left = float(low[0]) - (WIDTH - self.scale * span_x) / 2 / self.scale
+        self.top = float(high[2]) + (HEIGHT - 40 - self.scale * span_z) / 2 / self.scale + 40 / self.scale
+
+    def __call__(self, point) -> tuple[float, float]:
+        return self.scale * (float(point[0]) - self.left), self.scale * (self.top - float(point[2]))
 
 
 def _hull(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
@@ -48,20 +56,27 @@ def side_view_svg(world: World, index: int, start_points: torch.Tensor, trail: l
         trail: Tool points visited, a list of ``(A, 3)`` tensors.
         title: Caption.
     """
+    signs = torch.tensor([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=torch.float32)
+    obstacles = world.obstacles
+    boxes = [
+        obstacles.centre[index, k] + (signs * obstacles.half_extents[index, k]) @ obstacles.rotation[index, k].T
+        for k in range(obstacles.centre.shape[1])
+        if bool(obstacles.present[index, k])
+    ]
+    deck_point = torch.tensor([[0.0, 0.0, world.scene.ground_z]])
+    everything = [start_points.reshape(-1, 3), world.joint_points[index].reshape(-1, 3), world.stem_point[index : index + 1]]
+    everything += [torch.stack(trail).reshape(-1, 3), deck_point, *boxes]
+    _xy = _View(torch.cat(everything))
     parts = [
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{HEIGHT}" viewBox="0 0 {WIDTH} {HEIGHT}">',
         '<rect width="100%" height="100%" fill="#fbfaf5"/>',
     ]
-    deck = ORIGIN[1] - SCALE * world.scene.ground_z
+    deck = _xy(deck_point[0])[1]
     parts.append(f'<rect x="0" y="{deck:.1f}" width="{WIDTH}" height="{HEIGHT - deck:.1f}" fill="#d9cfb8"/>')
     parts.append(f'<text x="10" y="{deck + 18:.1f}" font-family="sans-serif" font-size="12" fill="#6b5d3f">platform deck</text>')
     # Obstacles as the outline of their projected corners
-    signs = torch.tensor([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=torch.float32)
-    obstacles = world.obstacles
-    for k in range(obstacles.centre.shape[1]):
-        if not bool(obstacles.present[index, k]):
-            continue
-        corners = obstacles.centre[index, k] + (signs * obstacles.half_extents[index, k]) @ obstacles.rotation[index, k].T
+    present = [k for k in range(obstacles.centre.shape[1]) if bool(obstacles.present[index, k])]
+    for k, corners in zip(present, boxes):
         hull = _hull([_xy(c) for c in corners])
         colour = "#6fbf4a" if bool(obstacles.flexible[index, k]) else "#8a5a32"
         points = " ".join(f"{x:.1f},{y:.1f}" for x, y in hull)
@@ -72,7 +87,7 @@ def side_view_svg(world: World, index: int, start_points: torch.Tensor, trail: l
             points = " ".join(f"{x:.1f},{y:.1f}" for x, y in (_xy(p) for p in pose[a]))
             parts.append(
                 f'<polyline points="{points}" fill="none" stroke="#2f5d9b" stroke-opacity="{opacity}" '
-                'stroke-width="12" stroke-linecap="round" stroke-linejoin="round"/>'
+                f'stroke-width="{max(2.0, 0.045 * _xy.scale):.1f}" stroke-linecap="round" stroke-linejoin="round"/>'
             )
     # Tool trail and target
     for a in range(world.num_arms):
@@ -82,7 +97,13 @@ def side_view_svg(world: World, index: int, start_points: torch.Tensor, trail: l
     parts.append(f'<circle cx="{tx:.1f}" cy="{ty:.1f}" r="6" fill="#7b2d8b"/>')
     parts.append(f'<text x="{tx + 9:.1f}" y="{ty - 8:.1f}" font-family="sans-serif" font-size="12">stem point</text>')
     parts.append(f'<text x="10" y="20" font-family="sans-serif" font-size="14">{title}</text>')
-    legend = [("#8a5a32", "rigid obstacle"), ("#6fbf4a", "flexible obstacle"), ("#d1495b", "tool trail")]
+    legend = [
+        ("#8a5a32", "rigid obstacle"),
+        ("#6fbf4a", "flexible obstacle"),
+        ("#d1495b", "tool trail"),
+        ("#c0cddd", "arm, start pose"),
+        ("#2f5d9b", "arm, last pose"),
+    ]
     for i, (colour, label) in enumerate(legend):
         y = 40 + 18 * i
         parts.append(f'<rect x="10" y="{y - 10}" width="12" height="12" fill="{colour}"/>')

@@ -68,51 +68,89 @@ class ObservationBuilder:
         """Length of the critic's global state."""
         return self.critic_low.shape[0]
 
-    def _agent_blocks(self) -> list[tuple[int, float, float]]:
-        """(size, low, high) of every block of an agent's observation, in order."""
+    def agent_layout(self) -> list[tuple[str, int, int]]:
+        """``(name, start, stop)`` of every block of an agent's observation, in order."""
+        return _layout(self._agent_blocks())
+
+    def critic_layout(self) -> list[tuple[str, int, int]]:
+        """``(name, start, stop)`` of every block of the critic's global state, in order."""
+        return _layout(self._critic_blocks())
+
+    def _agent_blocks(self) -> list[tuple[str, int, float, float]]:
+        """(name, size, low, high) of every block of an agent's observation, in order."""
         n, L = self.world.n_joints, self.world.n_capsules
-        blocks = [(2 * n, -1.0, 1.0), (3, -DISTANCE_BOUND, DISTANCE_BOUND), (1, 0.0, DISTANCE_BOUND)]
+        blocks = [
+            ("joint_sin", n, -1.0, 1.0),
+            ("joint_cos", n, -1.0, 1.0),
+            ("to_target", 3, -DISTANCE_BOUND, DISTANCE_BOUND),
+            ("target_distance", 1, 0.0, DISTANCE_BOUND),
+        ]
         if self.observation_set == "minimal":
             return blocks
-        obstacle = [(3, -DISTANCE_BOUND, DISTANCE_BOUND), (3, 0.0, 1.0), (1, 0.0, 1.0)]
-        if self.observation_set != "paper":
-            obstacle += [(6, -1.0, 1.0), (1, 0.0, 1.0), (L, GAP_LOW, GAP_HIGH)]
-        listed = self.num_listed + self.num_padding
+
+        def obstacle(i: int) -> list[tuple[str, int, float, float]]:
+            fields = [
+                (f"obstacle_{i}_centre", 3, -DISTANCE_BOUND, DISTANCE_BOUND),  # relative to the tool
+                (f"obstacle_{i}_half_extents", 3, 0.0, 1.0),
+                (f"obstacle_{i}_present", 1, 0.0, 1.0),
+            ]
+            if self.observation_set != "paper":
+                fields += [
+                    (f"obstacle_{i}_rotation", 6, -1.0, 1.0),
+                    (f"obstacle_{i}_flexible", 1, 0.0, 1.0),
+                    (f"obstacle_{i}_link_gaps", L, GAP_LOW, GAP_HIGH),
+                ]
+            return fields
+
+        obstacles = [field for i in range(self.num_listed + self.num_padding) for field in obstacle(i)]
         if self.observation_set == "paper":
-            return blocks + obstacle * listed
+            return blocks + obstacles
         blocks += [
-            (n, -1.0, 1.0),  # joint limit margins
-            (3, -POSITION_BOUND, POSITION_BOUND),  # tool position
-            (1, 0.0, DISTANCE_BOUND),  # D_min
-            (len(PHASES), 0.0, 1.0),
-            (len(ROLE_SLOTS), 0.0, 1.0),
+            ("joint_limit_margin", n, -1.0, 1.0),
+            ("tool", 3, -POSITION_BOUND, POSITION_BOUND),
+            ("best_distance", 1, 0.0, DISTANCE_BOUND),
+            ("phase", len(PHASES), 0.0, 1.0),
+            ("role", len(ROLE_SLOTS), 0.0, 1.0),
+            *obstacles,
+            ("other_joint_sin", n, -1.0, 1.0),
+            ("other_joint_cos", n, -1.0, 1.0),
+            ("other_tool", 3, -POSITION_BOUND, POSITION_BOUND),
         ]
-        blocks += obstacle * listed
-        blocks += [(2 * n, -1.0, 1.0), (3, -POSITION_BOUND, POSITION_BOUND)]  # the other arm
         if self.observation_set == "full":
-            blocks += [(n, -1.0, 1.0), (1, 0.0, 1.0)]  # previous action, time used
+            blocks += [("last_action", n, -1.0, 1.0), ("time_used", 1, 0.0, 1.0)]
         return blocks
 
     def _agent_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
         return _bounds(self._agent_blocks(), self.world.device)
 
-    def _critic_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+    def _critic_blocks(self) -> list[tuple[str, int, float, float]]:
+        """(name, size, low, high) of every block of the critic's global state, in order."""
         n, A, K = self.world.n_joints, self.world.num_arms, self.world.scene.num_obstacles
-        per_agent = [
-            (3 * n, -1.0, 1.0),  # sin, cos, limit margins
-            (3, -POSITION_BOUND, POSITION_BOUND),  # tool
-            (3, -DISTANCE_BOUND, DISTANCE_BOUND),  # to target
-            (2, 0.0, DISTANCE_BOUND),  # distance, D_min
-            (len(PHASES), 0.0, 1.0),
-        ]
-        per_obstacle = [
-            (3, -POSITION_BOUND, POSITION_BOUND),  # centre
-            (3, 0.0, 1.0),  # half-extents
-            (6, -1.0, 1.0),  # rotation
-            (2, 0.0, 1.0),  # flexible, present
-            (A, GAP_LOW, GAP_HIGH),  # gap to each arm
-        ]
-        return _bounds(per_agent * A + per_obstacle * K + [(1, 0.0, 1.0)], self.world.device)
+        blocks = []
+        for agent in self.agents:
+            blocks += [
+                (f"{agent}_joint_sin", n, -1.0, 1.0),
+                (f"{agent}_joint_cos", n, -1.0, 1.0),
+                (f"{agent}_joint_limit_margin", n, -1.0, 1.0),
+                (f"{agent}_tool", 3, -POSITION_BOUND, POSITION_BOUND),
+                (f"{agent}_to_target", 3, -DISTANCE_BOUND, DISTANCE_BOUND),
+                (f"{agent}_target_distance", 1, 0.0, DISTANCE_BOUND),
+                (f"{agent}_best_distance", 1, 0.0, DISTANCE_BOUND),
+                (f"{agent}_phase", len(PHASES), 0.0, 1.0),
+            ]
+        for k in range(K):
+            blocks += [
+                (f"obstacle_{k}_centre", 3, -POSITION_BOUND, POSITION_BOUND),
+                (f"obstacle_{k}_half_extents", 3, 0.0, 1.0),
+                (f"obstacle_{k}_rotation", 6, -1.0, 1.0),
+                (f"obstacle_{k}_flexible", 1, 0.0, 1.0),
+                (f"obstacle_{k}_present", 1, 0.0, 1.0),
+                (f"obstacle_{k}_arm_gaps", A, GAP_LOW, GAP_HIGH),
+            ]
+        return blocks + [("time_used", 1, 0.0, 1.0)]
+
+    def _critic_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return _bounds(self._critic_blocks(), self.world.device)
 
     # ------------------------------------------------------------------ features
     def agent_observations(
@@ -238,8 +276,17 @@ class ObservationBuilder:
         return [torch.sin(other), torch.cos(other), tool.flip(1)]
 
 
-def _bounds(blocks: list[tuple[int, float, float]], device) -> tuple[torch.Tensor, torch.Tensor]:
-    """Low and high bound vectors from (size, low, high) blocks."""
-    low = torch.cat([torch.full((size,), lo) for size, lo, _ in blocks]).to(device)
-    high = torch.cat([torch.full((size,), hi) for size, _, hi in blocks]).to(device)
+def _bounds(blocks: list[tuple[str, int, float, float]], device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Low and high bound vectors from (name, size, low, high) blocks."""
+    low = torch.cat([torch.full((size,), lo) for _, size, lo, _ in blocks]).to(device)
+    high = torch.cat([torch.full((size,), hi) for _, size, _, hi in blocks]).to(device)
     return low, high
+
+
+def _layout(blocks: list[tuple[str, int, float, float]]) -> list[tuple[str, int, int]]:
+    """(name, start, stop) of consecutive blocks."""
+    layout, start = [], 0
+    for name, size, _, _ in blocks:
+        layout.append((name, start, start + size))
+        start += size
+    return layout

@@ -22,7 +22,7 @@ class SceneConfig:
     """Share of obstacles that are flexible in flexible mode (all are rigid otherwise)."""
     obstacle_line_span: tuple[float, float] = (0.25, 0.85)
     """Where obstacle centres lie along the start-tool → target line, as fractions of its length."""
-    obstacle_spread: float = 0.06
+    obstacle_spread: float = 0.08
     """Largest offset of an obstacle centre from that line (m)."""
     rigid_radius: tuple[float, float] = (0.008, 0.02)
     """Half-width range of rigid obstacles (canes, wires, posts) across their long axis (m)."""
@@ -48,7 +48,7 @@ class SceneConfig:
     """Largest target azimuth either side of the arm's forward axis (deg)."""
     target_elevation_deg: tuple[float, float] = (-30.0, 40.0)
     """Range of the target's elevation seen from the shoulder (deg)."""
-    min_target_distance: float = 0.1
+    min_target_distance: float = 0.15
     """Smallest distance between the start tool point and the target (m)."""
     target_candidates: int = 4
     """Target points drawn per reset; the first one inverse kinematics reaches is kept."""

@@ -81,7 +81,9 @@ def test_reward_terms_sum_to_the_reward_and_episode_sums_match():
     sums = dict.fromkeys(REWARD_TERMS, 0.0)
     steps, path = 0, 0.0
     while env.agents:
+        tool = env.world.tool_point[0, 0].clone()
         _, rewards, _, _, infos = env.step(_random_actions(env, rng))
+        path += (env.world.tool_point[0, 0] - tool).norm().item()
         parts = infos["picker"]["reward_terms"]
         assert set(parts) == set(REWARD_TERMS)
         assert sum(parts.values()) == pytest.approx(rewards["picker"], abs=1e-5)
@@ -90,6 +92,7 @@ def test_reward_terms_sum_to_the_reward_and_episode_sums_match():
         steps += 1
     episode = infos["picker"]["episode"]
     assert episode["steps"] == steps
+    assert episode["path_length"] == pytest.approx(path, rel=1e-4)
     for name in REWARD_TERMS:
         assert episode[name] == pytest.approx(sums[name], abs=1e-4)
     assert {"success", "collided", "steps", "path_length"} <= set(episode)
@@ -204,7 +207,7 @@ def test_flexible_contact_is_penalised_but_not_terminal():
 
 def test_truncation_at_the_step_limit():
     env = multipick.make_vec_env("pick", num_envs=3, seed=0, max_steps=5, num_obstacles=0, min_obstacles=0)
-    for step in range(5):
+    for _ in range(5):
         _, _, terms, truncs, infos = env.step({"picker": torch.zeros(3, 4)})
     assert truncs["picker"].all() and not terms["picker"].any()
     assert infos["picker"]["episode"]["steps"].tolist() == [5, 5, 5]
@@ -236,3 +239,28 @@ def test_apf_reward_is_selectable():
         _, _, _, _, infos = env.step({"picker": torch.zeros(16, 4)})
         total += infos["picker"]["reward_terms"]["obstacle"].sum().item()
     assert total < 0  # standing still near obstacles costs under APF
+
+
+def test_observation_layout_names_the_features():
+    for observations in ("minimal", "paper", "default", "full"):
+        env = multipick.make_vec_env("pick", num_envs=8, seed=4, observations=observations)
+        obs, _ = env.reset()
+        for _ in range(3):
+            obs, *_ = env.step({"picker": torch.rand(8, 4) * 2 - 1})
+        layout = {name: slice(start, stop) for name, start, stop in env.observer.agent_layout()}
+        assert max(s.stop for s in layout.values()) == env.observation_dim
+        world, o = env.world, obs["picker"]
+        alive = env.steps > 0  # worlds that did not just reset
+        to_target = world.stem_point - world.tool_point[:, 0]
+        assert torch.allclose(o[alive][:, layout["to_target"]], to_target[alive], atol=1e-5)
+        assert torch.allclose(o[:, layout["joint_sin"]], torch.sin(world.q[:, 0]), atol=1e-6)
+        if observations in ("default", "full"):
+            assert torch.allclose(o[:, layout["tool"]], world.tool_point[:, 0], atol=1e-6)
+            assert torch.equal(o[:, layout["role"]], torch.tensor([[1.0, 0.0]]).expand(8, 2))
+            present = world.obstacles.present.sum(dim=1).float()
+            listed = sum(o[:, layout[f"obstacle_{i}_present"]].squeeze(-1) for i in range(env.config.nearest_obstacles))
+            assert torch.equal(listed, present.clamp_max(env.config.nearest_obstacles))
+    critic = {name: slice(start, stop) for name, start, stop in env.observer.critic_layout()}
+    state = env.critic_state()
+    assert state.shape == (8, env.critic_dim) == (8, max(s.stop for s in critic.values()))
+    assert torch.allclose(state[:, critic["picker_tool"]], world.tool_point[:, 0], atol=1e-6)
