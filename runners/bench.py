@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import time
 
 import numpy as np
@@ -40,11 +41,14 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--worlds={args.worlds!r} must list batch sizes >= 1")
     if args.seconds <= 0:
         raise ValueError(f"--seconds={args.seconds} must be > 0")
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    rows = [measure_single(args.task, args.obstacles, args.seconds)]
-    for count in worlds:
-        rows.append(measure_batched(args.task, count, args.obstacles, args.seconds, args.device, not args.eager))
+    # Each configuration runs in a fresh process, as a training run would: compiled kernels and
+    # memory of one measurement do not weigh on the next.
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(1, maxtasksperchild=1) as pool:
+        rows = [pool.apply(measure_single, (args.task, args.obstacles, args.seconds, args.threads))]
+        for count in worlds:
+            job = (args.task, count, args.obstacles, args.seconds, args.device, not args.eager, args.threads)
+            rows.append(pool.apply(measure_batched, job))
     single = rows[0]["agent_steps_per_s"]
     for row in rows:
         row["speedup_vs_single"] = row["agent_steps_per_s"] / single
@@ -58,7 +62,9 @@ def run(args: argparse.Namespace) -> int:
         "task": args.task,
         "obstacles": args.obstacles,
         "device": args.device,
-        "threads": torch.get_num_threads(),
+        "threads": args.threads if args.threads is not None else torch.get_num_threads(),
+        "compiled": not args.eager,
+        "seconds_per_measurement": args.seconds,
         "rows": rows,
     }
     if args.json:
@@ -66,8 +72,12 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def measure_batched(task: str, worlds: int, obstacles: int, seconds: float, device: str, compile: bool) -> dict:
+def measure_batched(
+    task: str, worlds: int, obstacles: int, seconds: float, device: str, compile: bool, threads: int | None = None
+) -> dict:
     """Random-action steps of ``worlds`` batched worlds (finished worlds reset in place, as in training)."""
+    if threads is not None:
+        torch.set_num_threads(threads)
     env = multipick.make_vec_env(task, num_envs=worlds, device=device, seed=0, compile=compile, num_obstacles=obstacles)
     generator = torch.Generator(device="cpu").manual_seed(0)
     pool = [
@@ -94,8 +104,10 @@ def measure_batched(task: str, worlds: int, obstacles: int, seconds: float, devi
     }
 
 
-def measure_single(task: str, obstacles: int, seconds: float) -> dict:
+def measure_single(task: str, obstacles: int, seconds: float, threads: int | None = None) -> dict:
     """The single-world PettingZoo loop with numpy actions, resetting after each episode."""
+    if threads is not None:
+        torch.set_num_threads(threads)
     env = multipick.make_env(task, seed=0, num_obstacles=obstacles)
     rng = np.random.default_rng(0)
     env.reset(seed=0)

@@ -55,7 +55,7 @@ class ObservationBuilder:
             role[i, ROLE_SLOTS.index(agent)] = 1.0
         self.role = role  # (A, 2) one-hot role of each agent
         if compile:
-            self.agent_observations = torch.compile(self.agent_observations)
+            self.agent_observations = torch.compile(self.agent_observations, dynamic=False)
 
     # ------------------------------------------------------------------ sizes and bounds
     @property

@@ -48,7 +48,7 @@ class VecEnv:
         self.observer = ObservationBuilder(
             self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps, compile=compile
         )
-        self._motion_terms = torch.compile(motion_terms) if compile else motion_terms
+        self._motion_terms = torch.compile(motion_terms, dynamic=False) if compile else motion_terms
         B, A, n = num_envs, len(self.agents), self.world.n_joints
         dev = self.device
         self.steps = torch.zeros(B, dtype=torch.int64, device=dev)

@@ -56,11 +56,11 @@ class World:
         self.joint_upper = torch.stack([arm.joint_upper for arm in self.arms])  # (A, n)
         self.start_q = torch.stack([arm.start_q for arm in self.arms])  # (A, n)
         self.link_radii = torch.stack([arm.link_radii for arm in self.arms])  # (A, L)
-        self._move = torch.compile(self._moved) if compile else self._moved
+        self._move = torch.compile(self._moved, dynamic=False) if compile else self._moved
         # Scene draws run on fixed-size chunks of worlds, so a compiled draw never meets a new shape
         self.draw_chunk = min(num_worlds, DRAW_CHUNK)
-        self._target_round = torch.compile(target_round) if compile else target_round
-        self._draw_obstacles = torch.compile(self._obstacles_for) if compile else self._obstacles_for
+        self._target_round = torch.compile(target_round, dynamic=False) if compile else target_round
+        self._draw_obstacles = torch.compile(self._obstacles_for, dynamic=False) if compile else self._obstacles_for
         start_points, start_capsules = self._kinematics(self.start_q.unsqueeze(0))
         self.start_points = start_points[0]  # (A, n + 1, 3) joint points of the start pose
         self.start_capsules = start_capsules[0]  # (A, L, 2, 3)

@@ -1,0 +1,49 @@
+"""The ``multipick`` command: subcommands run, and bad input ends with one clear line."""
+
+import json
+
+import pytest
+
+from runners.cli import main
+
+
+def test_help_lists_the_commands(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert "play" in out and "bench" in out
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["play"], "pass --random or --scripted"),
+        (["play", "--random", "--set", "num_obstacle=3"], "unknown task field 'num_obstacle'"),
+        (["play", "--random", "--task", "harvest"], "unknown task 'harvest'"),
+        (["play", "--random", "--episodes", "0"], "--episodes=0"),
+        (["bench", "--worlds", "many"], "--worlds='many'"),
+        (["bench", "--seconds", "0"], "--seconds=0"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_status_2(capsys, argv, message):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err
+
+
+def test_play_prints_one_row_per_episode_and_draws_a_picture(capsys, tmp_path):
+    picture = tmp_path / "episode.svg"
+    assert main(["play", "--scripted", "--episodes", "2", "--seed", "36", "--svg", str(picture)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].split()[:3] == ["episode", "agent", "outcome"]
+    assert len([line for line in lines if "picker" in line]) == 2
+    assert picture.read_text().startswith("<svg")
+
+
+def test_bench_writes_json(tmp_path, capsys):
+    report = tmp_path / "bench.json"
+    assert main(["bench", "--worlds", "2", "--seconds", "0.2", "--eager", "--json", str(report)]) == 0
+    rows = json.loads(report.read_text())["rows"]
+    assert [row["mode"] for row in rows] == ["pettingzoo", "batched"]
+    assert all(row["agent_steps_per_s"] > 0 for row in rows)
