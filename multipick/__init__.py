@@ -23,6 +23,7 @@ def make_env(task: str = "pick", *, seed: int | None = None, **overrides):
     from multipick.env.parallel_env import MultiPickParallelEnv
     from tasks import make_task
 
+    _check_seed(seed)
     return MultiPickParallelEnv(make_task(task, **overrides), seed=seed)
 
 
@@ -49,6 +50,13 @@ def make_vec_env(
 
     if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
         raise ValueError(f"num_envs={num_envs!r} must be an integer >= 1")
+    _check_seed(seed)
     return VecEnv(
         make_task(task, **overrides), num_envs=num_envs, device=device, seed=0 if seed is None else seed, compile=compile
     )
+
+
+def _check_seed(seed) -> None:
+    """Raises a one-line ``ValueError`` unless ``seed`` is None or a non-negative integer."""
+    if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
+        raise ValueError(f"seed={seed!r} must be None or an integer >= 0")

@@ -182,7 +182,9 @@ class World:
         q = torch.maximum(torch.minimum(q + actions.clamp(-1.0, 1.0) * self.action_step, self.joint_upper), self.joint_lower)
         points, capsules = self._kinematics(q)
         gap, param = self._capsule_obstacle_distance(capsules, centre, rotation, half_extents)
-        touching_rigid = (gap < 0) & ~flexible[:, None, None, :]  # (B, A, L, K)
+        touching = gap < 0  # (B, A, L, K)
+        # Outside flexible mode every obstacle counts as rigid
+        touching_rigid = touching & ~flexible[:, None, None, :] if self.scene.flexible else touching
         deck_gap = (capsules[..., 2].amin(dim=-1) - self.link_radii - self.scene.ground_z).amin(dim=-1)
         rigid_contact = touching_rigid.flatten(2).any(dim=-1) | (deck_gap < 0)  # (B, A)
         return q, points, capsules, gap, param, rigid_contact

@@ -203,6 +203,11 @@ def test_flexible_contact_is_penalised_but_not_terminal():
     _leaf_on_the_tool(env, flexible=False)
     _, _, terms, _, infos = env.step({"picker": torch.zeros(1, 4)})
     assert terms["picker"][0] and infos["picker"]["reward_terms"]["collision"][0].item() == pytest.approx(-10.0)
+    # Outside flexible mode even a leaf is rigid
+    env = multipick.make_vec_env("pick", num_envs=1, seed=0, k_obs=-10.0)
+    _leaf_on_the_tool(env, flexible=True)
+    _, _, terms, _, infos = env.step({"picker": torch.zeros(1, 4)})
+    assert terms["picker"][0] and infos["picker"]["reward_terms"]["collision"][0].item() == pytest.approx(-10.0)
 
 
 def test_truncation_at_the_step_limit():
@@ -230,6 +235,8 @@ def test_overrides_reject_unknown_fields_and_bad_values():
         multipick.make_env("pick", max_steps="long")
     with pytest.raises(ValueError, match="num_envs"):
         multipick.make_vec_env("pick", num_envs=0)
+    with pytest.raises(ValueError, match="seed"):
+        multipick.make_env("pick", seed="tomorrow")
 
 
 def test_apf_reward_is_selectable():
