@@ -21,7 +21,7 @@ class VecEnv:
     truncations, infos)``, each a dict keyed by agent of tensors whose first dimension is ``B``.
     ``infos[agent]["reward_terms"]`` maps every term of :data:`REWARD_TERMS` to its ``(B,)`` value;
     on a step where worlds finish, ``infos[agent]["episode"]`` holds per-world episode statistics with
-    a ``done`` mask. ``infos["critic"]`` is the global state for a centralised critic.
+    a ``done`` mask. :meth:`critic_state` is the global state for a centralised critic.
 
     Args:
         task: The task.
