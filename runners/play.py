@@ -36,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     header = f"{'episode':>7} {'agent':<10}{'outcome':<11}{'steps':>6}{'path m':>8}" + "".join(f"{t:>10}" for t in REWARD_TERMS)
     print(header + f"{'total':>10}")
+    outcomes = []
     for episode in range(args.episodes):
         env.reset(seed=args.seed) if episode == 0 else env.reset()
         infos: dict = {}
@@ -51,12 +52,19 @@ def run(args: argparse.Namespace) -> int:
         for agent, info in infos.items():
             stats = info["episode"]
             outcome = "success" if stats["success"] else ("collision" if stats["collided"] else "timeout")
+            outcomes.append((outcome, stats["steps"]))
             values = [stats[t] for t in REWARD_TERMS]
             print(
                 f"{episode:>7} {agent:<10}{outcome:<11}{stats['steps']:>6}{stats['path_length']:>8.3f}"
                 + "".join(f"{v:>10.3f}" for v in values)
                 + f"{sum(values):>10.3f}"
             )
+    count = len(outcomes)
+    share = {name: sum(o == name for o, _ in outcomes) / count for name in ("success", "collision", "timeout")}
+    print(
+        f"{count} agent-episodes: success {share['success']:.1%}, collision {share['collision']:.1%}, "
+        f"timeout {share['timeout']:.1%}, mean steps {sum(s for _, s in outcomes) / count:.1f}"
+    )
     if args.svg:
         from runners.picture import side_view_svg, write_svg
 
