@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from multipick.geometry.distance import capsule_obb_distance, segment_obb_penetration
+from multipick.geometry.distance import capsule_capsule_distance, capsule_obb_distance, segment_obb_penetration
 from multipick.robot.arm import Arm
 from multipick.world.config import SceneConfig
 from multipick.world.random import stream_keys, world_seeds
@@ -187,7 +187,28 @@ class World:
         touching_rigid = touching & ~flexible[:, None, None, :] if self.scene.flexible else touching
         deck_gap = (capsules[..., 2].amin(dim=-1) - self.link_radii - self.scene.ground_z).amin(dim=-1)
         rigid_contact = touching_rigid.flatten(2).any(dim=-1) | (deck_gap < 0)  # (B, A)
+        if self.num_arms > 1:
+            rigid_contact = rigid_contact | (self.arm_gaps(capsules) < 0)
         return q, points, capsules, gap, param, rigid_contact
+
+    def arm_gaps(self, capsules: torch.Tensor) -> torch.Tensor:
+        """Smallest gap between each arm's capsules and any other arm's, ``(B, A)`` (exact segment–segment).
+
+        Args:
+            capsules: Capsule segments of every arm, ``(B, A, L, 2, 3)``.
+        """
+        A = self.num_arms
+        radii = self.link_radii  # (A, L)
+        gaps = [torch.full(capsules.shape[:1], FAR, device=capsules.device) for _ in range(A)]
+        for i in range(A):
+            for j in range(i + 1, A):
+                gap = capsule_capsule_distance(
+                    capsules[:, i, :, None, 0], capsules[:, i, :, None, 1], radii[i][:, None],
+                    capsules[:, j, None, :, 0], capsules[:, j, None, :, 1], radii[j][None, :],
+                ).flatten(1).amin(dim=-1)  # (B,) over every capsule pair  # fmt: skip
+                gaps[i] = torch.minimum(gaps[i], gap)
+                gaps[j] = torch.minimum(gaps[j], gap)
+        return torch.stack(gaps, dim=1)
 
     @property
     def tool_point(self) -> torch.Tensor:

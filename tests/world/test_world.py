@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 
 import multipick
@@ -94,3 +95,24 @@ def test_moves_are_limited_to_the_step_and_the_joint_limits():
     for _ in range(200):
         world.move(torch.ones(4, 1, 4))
     assert torch.equal(world.q, world.joint_upper.expand_as(world.q))
+
+
+def test_arms_touching_each_other_is_a_rigid_contact_for_both():
+    from multipick import Arm
+    from multipick.world.config import SceneConfig
+    from multipick.world.world import World
+
+    # Two paper arms 0.8 m apart, facing each other: in the start pose the tools (radius 0.025) are
+    # at x = 0.315 and 0.8 − 0.315 = 0.485 on the same line, so the gap is 0.17 − 2 × 0.025 = 0.12 m.
+    arms = [Arm.paper(), Arm.paper(base_position=(0.8, 0.0, 0.0), base_yaw=math.pi)]
+    world = World(arms, SceneConfig(num_obstacles=0, min_obstacles=0), num_worlds=2, seed=0)
+    assert world.arm_gaps(world.link_capsules).flatten().tolist() == pytest.approx([0.12] * 4, abs=1e-5)
+    # World 0: both elbows open by 20°, which swings the tools into each other; world 1 holds still
+    step = torch.zeros(2, 2, 4)
+    step[0, :, 2] = -1.0
+    for _ in range(10):
+        world.move(step)
+    gaps = world.arm_gaps(world.link_capsules)
+    assert (gaps[0] < 0).all() and gaps[1].tolist() == pytest.approx([0.12, 0.12], abs=1e-5)
+    collided, _ = world.contacts()
+    assert collided.tolist() == [[True, True], [False, False]]
