@@ -103,3 +103,7 @@ def test_bad_inputs_are_clear_errors(tmp_path):
         Arm.from_urdf(path, tool_link="nowhere")
     with pytest.raises(ValueError, match="start"):
         Arm.paper(start=(0.0, 0.0))
+    broken = tmp_path / "broken.urdf"
+    broken.write_text("<robot><link name='a'")
+    with pytest.raises(ValueError, match="from the URDF"):
+        Arm.from_urdf(broken, tool_link="a")
