@@ -21,10 +21,8 @@ PAPER_LINK_RADII = (0.03, 0.025, 0.02, 0.02)
 class _FrameStep:
     """One frame of the serial chain, as the fused forward kinematics applies it."""
 
-    offset_rotation: torch.Tensor  # (3, 3) joint origin rotation in the parent frame
-    offset_translation: torch.Tensor  # (3,) joint origin translation in the parent frame
-    translation: tuple[float, float, float]  # the same translation, as numbers
-    rotation_columns: tuple[tuple[float, float, float], ...]  # columns of the offset rotation, as numbers
+    translation: tuple[float, float, float]  # joint origin translation in the parent frame
+    rotation_columns: tuple[tuple[float, float, float], ...]  # columns of the joint origin rotation
     identity_rotation: bool  # the offset does not rotate
     joint_index: int  # index into q, or -1 for a fixed joint
     axis: torch.Tensor  # (3,) unit joint axis in the joint frame
@@ -222,7 +220,7 @@ class Arm:
     @property
     def reach(self) -> float:
         """Upper bound of the tool point's distance from the base (m)."""
-        return float(sum(step.offset_translation.norm() for step in self._steps))
+        return sum(math.hypot(*step.translation) for step in self._steps)
 
     def clamp(self, q: torch.Tensor) -> torch.Tensor:
         """Joint angles clamped into the joint limits."""
@@ -339,8 +337,6 @@ class Arm:
             axis = axis / axis.norm().clamp_min(1e-12)
             steps.append(
                 _FrameStep(
-                    offset_rotation=matrix[:3, :3].contiguous(),
-                    offset_translation=matrix[:3, 3].contiguous(),
                     translation=tuple(_clean(v) for v in matrix[:3, 3].tolist()),
                     rotation_columns=tuple(tuple(_clean(v) for v in column) for column in matrix[:3, :3].T.tolist()),
                     identity_rotation=bool(torch.allclose(matrix[:3, :3], torch.eye(3, device=self.device), atol=1e-12)),
@@ -355,13 +351,15 @@ class Arm:
         return steps
 
     def _link_length(self, link: int) -> float:
-        """Length of link ``link`` (from joint ``link`` to the next joint or the tool): constant in q."""
+        """Summed offsets from joint ``link`` to the next joint origin (or the tool point).
+
+        Zero exactly when the two origins coincide in every configuration; otherwise an upper bound
+        of the link's length.
+        """
         revolute = [i for i, step in enumerate(self._steps) if step.joint_index >= 0]
         first = revolute[link]
         last = revolute[link + 1] if link + 1 < len(revolute) else len(self._steps)
-        # Offsets after the joint up to the next joint origin; rotations do not change a length
-        # only when all the intermediate translations are zero, which is what we test for.
-        return float(sum(self._steps[i].offset_translation.norm() for i in range(first + 1, min(last + 1, len(self._steps)))))
+        return sum(math.hypot(*self._steps[i].translation) for i in range(first + 1, min(last + 1, len(self._steps))))
 
     def to(self, device: str | torch.device) -> "Arm":
         """A copy of the arm on ``device``."""
