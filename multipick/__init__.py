@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import torch
+
 from multipick.robot.arm import Arm
 
 __all__ = ["Arm", "make_env", "make_vec_env"]
@@ -51,6 +53,7 @@ def make_vec_env(
     if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
         raise ValueError(f"num_envs={num_envs!r} must be an integer >= 1")
     _check_seed(seed)
+    _check_device(device)
     return VecEnv(
         make_task(task, **overrides), num_envs=num_envs, device=device, seed=0 if seed is None else seed, compile=compile
     )
@@ -60,3 +63,13 @@ def _check_seed(seed) -> None:
     """Raises a one-line ``ValueError`` unless ``seed`` is None or a non-negative integer."""
     if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
         raise ValueError(f"seed={seed!r} must be None or an integer >= 0")
+
+
+def _check_device(device) -> None:
+    """Raises a one-line ``ValueError`` unless ``device`` names a torch device available here."""
+    try:
+        parsed = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"device={device!r} is not a torch device; use e.g. 'cpu' or 'cuda'") from None
+    if parsed.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={device!r} is not available on this machine; allowed: 'cpu'")

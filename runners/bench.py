@@ -41,6 +41,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--worlds={args.worlds!r} must list batch sizes >= 1")
     if args.seconds <= 0:
         raise ValueError(f"--seconds={args.seconds} must be > 0")
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads={args.threads} must be >= 1")
+    # Check the task, device and obstacle count here, before any worker process starts
+    multipick.make_vec_env(args.task, num_envs=1, device=args.device, num_obstacles=args.obstacles)
     # Each configuration runs in a fresh process, as a training run would: compiled kernels and
     # memory of one measurement do not weigh on the next.
     context = multiprocessing.get_context("spawn")

@@ -73,9 +73,10 @@ class Arm:
         self.tool_link = tool_link
         self.device = torch.device(device)
         try:
-            self.chain = pk.build_serial_chain_from_urdf(urdf, tool_link, base_link).to(device=self.device)
+            chain = pk.build_serial_chain_from_urdf(urdf, tool_link, base_link)
         except Exception as error:  # the URDF parser raises many kinds (XML syntax, missing links, …)
             raise ValueError(f"cannot build a serial chain to tool link {tool_link!r} from the URDF: {error}") from None
+        self.chain = chain.to(device=self.device)
         self.joint_names = list(self.chain.get_joint_parameter_names())
         self.n_joints = len(self.joint_names)
         if self.n_joints == 0:

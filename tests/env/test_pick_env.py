@@ -237,6 +237,8 @@ def test_overrides_reject_unknown_fields_and_bad_values():
         multipick.make_vec_env("pick", num_envs=0)
     with pytest.raises(ValueError, match="seed"):
         multipick.make_env("pick", seed="tomorrow")
+    with pytest.raises(ValueError, match="device='gpu0'"):
+        multipick.make_vec_env("pick", num_envs=2, device="gpu0")
 
 
 def test_apf_reward_is_selectable():

@@ -24,6 +24,8 @@ def test_help_lists_the_commands(capsys):
         (["play", "--random", "--episodes", "0"], "--episodes=0"),
         (["bench", "--worlds", "many"], "--worlds='many'"),
         (["bench", "--seconds", "0"], "--seconds=0"),
+        (["bench", "--obstacles", "-1"], "num_obstacles=-1"),
+        (["bench", "--device", "abacus"], "device='abacus'"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_status_2(capsys, argv, message):
