@@ -36,7 +36,7 @@ class Task:
         """Each agent's phase index (see ``observations.PHASES``), ``(B, A)``."""
         return torch.zeros(world.num_worlds, world.num_arms, dtype=torch.int64, device=world.device)
 
-    def advance(self, world: World, reached: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def advance(self, world: World, reached: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """Updates the task's state after a step.
 
         Args:
@@ -45,11 +45,11 @@ class Task:
 
         Returns:
             ``(success, target_changed, team)``: ``(B,)`` bool — the episode's goal is met;
-            ``(B, A)`` bool — the agent's target changed (its ``D_min`` and ``D_s0`` restart);
-            ``(B, A)`` team reward.
+            ``(B, A)`` bool — the agent's target changed (its ``D_min`` and ``D_s0`` restart), or
+            None when no target changes within an episode (as in ``pick``); ``(B, A)`` team reward.
         """
         success = reached.all(dim=-1)
-        return success, torch.zeros_like(reached), torch.zeros(reached.shape, device=world.device)
+        return success, None, torch.zeros(reached.shape, device=world.device)
 
     def reset_idx(self, world: World, env_ids: torch.Tensor) -> None:
         """Resets the task's own state of the given worlds (the world has already been reset)."""

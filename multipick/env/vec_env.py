@@ -164,7 +164,8 @@ class VecEnv:
         episode = None
         if bool(done.any()):
             episode = self._episode_stats(done, success, collided[:, 0])
-        self._restart_targets(target_changed)
+        if target_changed is not None:
+            self._restart_targets(target_changed)
         if self.autoreset and episode is not None:
             self._reset_idx(done.nonzero(as_tuple=True)[0])
 

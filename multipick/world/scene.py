@@ -143,8 +143,8 @@ def sample_obstacles(
         line_end: Target point the line ends at, ``(n, 3)``.
         targets: Every target of the world that obstacles must keep clear of, ``(n, G, 3)``.
         keep_clear: Capsules the obstacles must not touch (start and goal poses), ``(n, C, 2, 3)``.
-        keep_clear_radius: Their radii, ``(n, C)`` or ``(C,)``.
-        keep_clear_gap: The smallest gap to each capsule, ``(n, C)`` or ``(C,)``.
+        keep_clear_radius: Their radii, ``(C,)``.
+        keep_clear_gap: The smallest gap to each capsule, ``(C,)``.
 
     Returns:
         The obstacles, ``K = config.num_obstacles`` slots per world.
@@ -199,17 +199,15 @@ def sample_obstacles(
     target_gap = point_obb_signed_distance(
         targets[:, None, None, :, :], centre.unsqueeze(-2), rotation.unsqueeze(-3), half.unsqueeze(-2)
     ).amin(dim=-1)  # (n, K, C)
-    radius = keep_clear_radius.expand(n, -1) if keep_clear_radius.dim() == 1 else keep_clear_radius
-    gap_needed = keep_clear_gap.expand(n, -1) if keep_clear_gap.dim() == 1 else keep_clear_gap
     capsule_gap, _ = capsule_obb_distance(
         keep_clear[:, None, None, :, 0],
         keep_clear[:, None, None, :, 1],
-        radius[:, None, None],
+        keep_clear_radius,
         centre.unsqueeze(-2),
         rotation.unsqueeze(-3),
         half.unsqueeze(-2),
     )  # (n, K, C, capsules)
-    valid = (target_gap >= config.target_clearance) & (capsule_gap >= gap_needed[:, None, None]).all(dim=-1)
+    valid = (target_gap >= config.target_clearance) & (capsule_gap >= keep_clear_gap).all(dim=-1)
 
     # One obstacle per slot: its first valid candidate; slots past the world's count stay empty
     count = config.min_obstacles + torch.floor(
