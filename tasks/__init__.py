@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from multipick.configuration import with_overrides
 from multipick.env.task import Task
+from tasks.collect import CollectTask
+from tasks.dual import DualTask
 from tasks.pick import PickTask
 
-TASKS: dict[str, type[Task]] = {"pick": PickTask}
+TASKS: dict[str, type[Task]] = {"dual": DualTask, "pick": PickTask, "collect": CollectTask}
 """Every task by name."""
 
 

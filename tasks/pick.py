@@ -14,7 +14,7 @@ from multipick.env.task import Task
 
 @dataclass
 class PickConfig(TaskConfig):
-    """The ``pick`` task: one agent, the paper's arm, obstacles near the path."""
+    """The ``pick`` task: one agent, the paper's arm, one bunch, obstacles near the path."""
 
     name: str = "pick"
     """Task name."""
@@ -23,6 +23,6 @@ class PickConfig(TaskConfig):
 
 
 class PickTask(Task):
-    """One arm reaching a stem among obstacles (all of the behaviour is the base :class:`Task`)."""
+    """One arm reaching a stem among obstacles: the task machine without a collector."""
 
     config_class = PickConfig

@@ -26,6 +26,20 @@ class TaskConfig:
     """Observation set: 'default', 'minimal' (joints + target), 'paper' (+ obstacle centres and sizes), 'full'."""
     nearest_obstacles: int = 4
     """Obstacles in each agent's observation (M), nearest to its tool first."""
+    picker_base: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Where the picker's base (joint 1) sits on the platform (m); the world frame's origin by default."""
+    picker_base_yaw_deg: float = 0.0
+    """Heading of the picker's base about the vertical (deg); 0 faces +x, toward the vine."""
+    collector_base: tuple[float, float, float] = (0.0, -0.35, 0.0)
+    """Where the collector's base sits on the platform (m): beside the picker, on the box's side."""
+    collector_base_yaw_deg: float = 0.0
+    """Heading of the collector's base about the vertical (deg)."""
+    picker_start_deg: tuple[float, ...] = (0.0, -60.0, 120.0, 0.0)
+    """The picker's home pose, where each episode starts (deg per joint)."""
+    collector_start_deg: tuple[float, ...] = (-90.0, -60.0, 120.0, 0.0)
+    """The collector's home pose (deg per joint): turned toward the box, out of the picker's way."""
+    cut_requires_hold: bool = True
+    """The picker cuts only while the collector holds the bunch; when False it cuts alone and an unheld bunch drops (k_drop)."""
     scene: SceneConfig = field(default_factory=SceneConfig)
     """How scenes are sampled."""
     rewards: RewardConfig = field(default_factory=RewardConfig)
@@ -38,3 +52,5 @@ class TaskConfig:
         check_range("nearest_obstacles", self.nearest_obstacles, 0, 64)
         for agent in self.agents:
             check_choice("agents", agent, ROLES)
+        if len(set(self.agents)) != len(self.agents) or not self.agents:
+            raise ValueError(f"agents={self.agents!r} must name one to two distinct roles from {ROLES!r}")

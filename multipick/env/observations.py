@@ -111,6 +111,7 @@ class ObservationBuilder:
             ("best_distance", 1, 0.0, DISTANCE_BOUND),
             ("phase", len(PHASES), 0.0, 1.0),
             ("role", len(ROLE_SLOTS), 0.0, 1.0),
+            ("task_progress", 2, 0.0, 1.0),
             *obstacles,
             ("other_joint_sin", n, -1.0, 1.0),
             ("other_joint_cos", n, -1.0, 1.0),
@@ -138,6 +139,7 @@ class ObservationBuilder:
                 (f"{agent}_best_distance", 1, 0.0, DISTANCE_BOUND),
                 (f"{agent}_phase", len(PHASES), 0.0, 1.0),
             ]
+        blocks.append(("task_progress", 2, 0.0, 1.0))
         for k in range(K):
             blocks += [
                 (f"obstacle_{k}_centre", 3, -POSITION_BOUND, POSITION_BOUND),
@@ -158,6 +160,7 @@ class ObservationBuilder:
         targets: torch.Tensor,
         best_distance: torch.Tensor,
         phase: torch.Tensor,
+        progress: torch.Tensor,
         steps: torch.Tensor,
         last_action: torch.Tensor,
     ) -> torch.Tensor:
@@ -167,6 +170,7 @@ class ObservationBuilder:
             targets: Current target of each agent, ``(B, A, 3)``.
             best_distance: ``D_min`` of each agent, ``(B, A)``.
             phase: Phase index of each agent, ``(B, A)`` int64.
+            progress: Shares of the bunches cut and placed, ``(B, 2)``.
             steps: Steps taken in the episode, ``(B,)``.
             last_action: Previous action, ``(B, A, n)``.
         """
@@ -190,6 +194,7 @@ class ObservationBuilder:
                     best_distance.unsqueeze(-1),
                     torch.nn.functional.one_hot(phase, len(PHASES)).to(q.dtype),
                     self.role.expand(B, A, -1),
+                    progress.unsqueeze(1).expand(B, A, 2),
                     obstacle.flatten(2),
                 ]
                 parts += self._other_arm(q, tool)
@@ -198,8 +203,10 @@ class ObservationBuilder:
         observation = torch.cat(parts, dim=-1)
         return torch.maximum(torch.minimum(observation, self.agent_high), self.agent_low)
 
-    def critic_state(self, targets: torch.Tensor, best_distance: torch.Tensor, phase: torch.Tensor, steps: torch.Tensor):
-        """The global state for a centralised critic, ``(B, Dc)``: both agents and every obstacle."""
+    def critic_state(
+        self, targets: torch.Tensor, best_distance: torch.Tensor, phase: torch.Tensor, progress: torch.Tensor, steps: torch.Tensor
+    ):
+        """The global state for a centralised critic, ``(B, Dc)``: both agents, the task's progress, every obstacle."""
         world = self.world
         B = world.num_worlds
         q = world.q
@@ -233,7 +240,7 @@ class ObservationBuilder:
         gap = world.obstacle_gap.amin(dim=2).transpose(1, 2)  # (B, K, A): closest capsule of each arm
         present = world.obstacles.present.unsqueeze(-1)
         obstacles = torch.cat((features, torch.where(present, gap, torch.full_like(gap, GAP_HIGH))), dim=-1)
-        state = torch.cat((agents, obstacles.flatten(1), (steps.to(q.dtype) / self.max_steps).unsqueeze(-1)), dim=-1)
+        state = torch.cat((agents, progress, obstacles.flatten(1), (steps.to(q.dtype) / self.max_steps).unsqueeze(-1)), dim=-1)
         return torch.maximum(torch.minimum(state, self.critic_high), self.critic_low).reshape(B, -1)
 
     def _nearest_obstacles(self, tool: torch.Tensor) -> torch.Tensor:

@@ -44,7 +44,11 @@ class VecEnv:
         self.num_envs = num_envs
         self.device = torch.device(device)
         self.autoreset = autoreset
-        self.world = World(task.make_arms(), config.scene, num_envs, seed=seed, device=self.device, compile=compile)
+        self.world = World(
+            task.make_arms(), task.roles, config.scene, num_envs, seed=seed, device=self.device, compile=compile,
+            start_holding=task.start_holding,
+        )  # fmt: skip
+        task.bind(self.world)
         self.observer = ObservationBuilder(
             self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps, compile=compile
         )
@@ -54,6 +58,7 @@ class VecEnv:
         self.steps = torch.zeros(B, dtype=torch.int64, device=dev)
         self.best_distance = torch.zeros(B, A, device=dev)  # D_min
         self.start_distance = torch.ones(B, A, device=dev)  # D_s0
+        self.target_reached = torch.zeros(B, A, dtype=torch.bool, device=dev)  # k2 already paid for this target
         self.last_action = torch.zeros(B, A, n, device=dev)
         self.episode_terms = torch.zeros(B, A, len(REWARD_TERMS), device=dev)
         self.path_length = torch.zeros(B, A, device=dev)
@@ -108,6 +113,7 @@ class VecEnv:
         distance = (self.task.targets(self.world) - self.world.tool_point).norm(dim=-1)
         self.best_distance = torch.where(changed, distance, self.best_distance)
         self.start_distance = torch.where(changed, distance, self.start_distance)
+        self.target_reached = self.target_reached & ~changed
 
     # ------------------------------------------------------------------ step
     def step(self, actions: dict[str, torch.Tensor]):
@@ -133,7 +139,7 @@ class VecEnv:
 
         # Reward terms
         targets = self.task.targets(world)
-        goal, obstacle, time, self.best_distance, reached = self._motion_terms(
+        goal, obstacle, time, self.best_distance, within = self._motion_terms(
             self.config.rewards,
             capsules_before,
             world.link_capsules,
@@ -146,26 +152,28 @@ class VecEnv:
             targets,
             self.best_distance,
             self.start_distance,
+            self.target_reached,
         )
         collided, penetration = world.contacts()
         collided = collided.any(dim=-1, keepdim=True).expand_as(collided)  # a contact ends it for every agent
         collision = terms.collision(collided, penetration, cfg.k_obs, cfg.k_flex)
-        success, target_changed, team = self.task.advance(world, reached & ~collided)
-        step_terms = torch.stack((goal, obstacle, time, collision, team), dim=-1)  # (B, A, T)
+        self.target_reached = self.target_reached | within
+        events = self.task.advance(world, within & ~collided)
+        step_terms = torch.stack((goal, obstacle, time, collision, events.team), dim=-1)  # (B, A, T)
         reward = step_terms.sum(dim=-1)
         self.episode_terms += step_terms
         self.last_action = action
 
         # Episode ends
-        success = success & ~collided[:, 0]
-        terminated = success | collided[:, 0]
+        crashed = collided[:, 0]
+        success = events.success & ~crashed
+        terminated = success | crashed | events.failed
         truncated = (self.steps >= self.config.max_steps) & ~terminated
         done = terminated | truncated
         episode = None
         if bool(done.any()):
-            episode = self._episode_stats(done, success, collided[:, 0])
-        if target_changed is not None:
-            self._restart_targets(target_changed)
+            episode = self._episode_stats(done, success, crashed)
+        self._restart_targets((self.task.targets(world) != targets).any(dim=-1))
         if self.autoreset and episode is not None:
             self._reset_idx(done.nonzero(as_tuple=True)[0])
 
@@ -179,19 +187,23 @@ class VecEnv:
     def _observations(self) -> dict[str, torch.Tensor]:
         targets = self.task.targets(self.world)
         phase = self.task.phase(self.world)
-        obs = self.observer.agent_observations(targets, self.best_distance, phase, self.steps, self.last_action)
+        progress = self.task.progress(self.world)
+        obs = self.observer.agent_observations(targets, self.best_distance, phase, progress, self.steps, self.last_action)
         return {agent: obs[:, i] for i, agent in enumerate(self.agents)}
 
     def critic_state(self) -> torch.Tensor:
         """The global state ``(B, Dc)`` for a centralised critic."""
         targets = self.task.targets(self.world)
-        return self.observer.critic_state(targets, self.best_distance, self.task.phase(self.world), self.steps)
+        phase, progress = self.task.phase(self.world), self.task.progress(self.world)
+        return self.observer.critic_state(targets, self.best_distance, phase, progress, self.steps)
 
     def _episode_stats(self, done: torch.Tensor, success: torch.Tensor, collided: torch.Tensor) -> dict:
         """Per-world statistics of the episodes ending now (valid where ``done``)."""
         stats = {"done": done, "success": success, "collided": collided, "steps": self.steps.clone()}
         stats["path_length"] = self.path_length.clone()
         stats["terms"] = self.episode_terms.clone()  # (B, A, T)
+        stats["bunches_cut"] = self.task.bunches_cut - self.task.bunches_dropped
+        stats["bunches_placed"] = self.task.bunches_placed.clone()
         return stats
 
     def _infos(self, step_terms: torch.Tensor | None, episode: dict | None) -> dict:
@@ -201,7 +213,8 @@ class VecEnv:
             if step_terms is not None:
                 info["reward_terms"] = {name: step_terms[:, i, t] for t, name in enumerate(REWARD_TERMS)}
             if episode is not None:
-                agent_episode = {key: episode[key] for key in ("done", "success", "collided", "steps")}
+                keys = ("done", "success", "collided", "steps", "bunches_cut", "bunches_placed")
+                agent_episode = {key: episode[key] for key in keys}
                 agent_episode["path_length"] = episode["path_length"][:, i]
                 for t, name in enumerate(REWARD_TERMS):
                     agent_episode[name] = episode["terms"][:, i, t]

@@ -25,6 +25,7 @@ def motion_terms(
     targets: torch.Tensor,
     best_distance: torch.Tensor,
     start_distance: torch.Tensor,
+    target_reached: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Guidance, obstacle and time terms of a move.
 
@@ -42,12 +43,13 @@ def motion_terms(
         targets: Current targets, ``(B, A, 3)``.
         best_distance: ``D_min`` before the move, ``(B, A)``.
         start_distance: ``D_s0``, ``(B, A)``.
+        target_reached: Whether ``k2`` was already paid for the current target, ``(B, A)`` bool.
 
     Returns:
-        ``(goal, obstacle, time, new_best_distance, reached)``, each ``(B, A)``.
+        ``(goal, obstacle, time, new_best_distance, within)``, each ``(B, A)``; ``within`` is ``D_t ≤ tol``.
     """
     distance = (targets - tool_after).norm(dim=-1)
-    goal, new_best, reached = terms.guidance(distance, best_distance, config.tol, config.k1, config.k2)
+    goal, new_best, within = terms.guidance(distance, best_distance, target_reached, config.tol, config.k1, config.k2)
     if config.obstacle_reward == "directional":
         point_before, point_after = closest_points(capsules_before, capsules_after, closest_param_before)
         obstacle = terms.obstacle_directional(
@@ -66,7 +68,7 @@ def motion_terms(
     else:
         obstacle = terms.obstacle_apf(obstacle_gap_after, config.k_r, config.rho, config.eps, config.obstacle_clip)
     time = terms.time_penalty(start_distance, config.k_t)
-    return goal, obstacle, time, new_best, reached
+    return goal, obstacle, time, new_best, within
 
 
 def closest_points(before: torch.Tensor, after: torch.Tensor, param: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

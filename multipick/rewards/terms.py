@@ -12,24 +12,34 @@ import torch
 
 # ---------------------------------------------------------------------- guidance
 def guidance(
-    distance: torch.Tensor, best_distance: torch.Tensor, tol: float, k1: float, k2: float
+    distance: torch.Tensor,
+    best_distance: torch.Tensor,
+    reached_before: torch.Tensor,
+    tol: float,
+    k1: float,
+    k2: float,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Target attraction: progress against the best distance so far, ``k2`` on reaching the target.
+
+    ``k2`` is paid once per target: an agent that waits in tolerance (for the other arm) earns
+    nothing more there, and one that drifts out pays ``k1`` times the distance it lost.
 
     Args:
         distance: ``D_t``, tool-to-target distance after the step, ``(B, A)``.
         best_distance: ``D_min,t−1``, best distance since the target was assigned, ``(B, A)``.
+        reached_before: Whether ``k2`` was already paid for this target, ``(B, A)`` bool.
         tol: Reach tolerance (m).
         k1: Weight of the progress term (per m).
         k2: Reward for reaching.
 
     Returns:
-        ``(reward, new_best_distance, reached)``, each ``(B, A)``.
+        ``(reward, new_best_distance, within)``, each ``(B, A)``; ``within`` is ``D_t ≤ tol``.
     """
-    reached = distance <= tol
+    within = distance <= tol
     progress = k1 * (best_distance - distance)
-    reward = torch.where(reached, torch.full_like(distance, k2), progress)
-    return reward, torch.minimum(best_distance, distance), reached
+    reached = torch.where(reached_before, torch.zeros_like(distance), torch.full_like(distance, k2))
+    reward = torch.where(within, reached, progress)
+    return reward, torch.minimum(best_distance, distance), within
 
 
 # ---------------------------------------------------------------------- obstacles

@@ -250,22 +250,57 @@ class Arm:
         point: torch.Tensor,
         reference: torch.Tensor | None = None,
         approach_samples: int = 24,
+        approach_elevation: tuple[float, float] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Closed-form inverse kinematics of the tool point (Pieper arm: yaw joint + planar 3-link).
 
-        The 4-DOF arm has one redundant degree of freedom for a point target: the approach angle
-        ``φ = θ2 + θ3 + θ4`` of the last link in the arm's plane. For each of ``approach_samples``
-        values of ``φ``, both elbow branches and both base headings, the planar 2-link problem is solved
-        in closed form; of the solutions inside the joint limits, the one nearest ``reference`` is kept.
+        Of the solutions of :meth:`inverse_candidates` inside the joint limits, the one nearest
+        ``reference`` (in summed absolute joint angles) is kept.
 
         Args:
             point: Tool point targets in the world frame, ``(..., 3)``.
             reference: Configuration to stay near, ``(..., n)`` or ``(n,)``; defaults to the start pose.
             approach_samples: Number of approach angles tried.
+            approach_elevation: ``(low, high)`` elevation of the last link's direction toward the tool
+                point (rad, −π/2 points straight down): only solutions inside it count. None: any.
 
         Returns:
             ``(q, valid)``: joint angles ``(..., 4)`` and ``(...)`` bool, False where no solution lies
             inside the limits (``q`` is then the start pose).
+        """
+        candidates, valid = self.inverse_candidates(point, approach_samples, approach_elevation)
+        lead = point.shape[:-1]
+        ref = self.start_q if reference is None else reference
+        ref = ref.expand(*lead, 4) if ref.dim() == 1 else ref
+        cost = (candidates - ref.unsqueeze(-2)).abs().sum(dim=-1)
+        cost = torch.where(valid, cost, torch.full_like(cost, float("inf")))
+        best = cost.argmin(dim=-1, keepdim=True)
+        q = torch.gather(candidates, -2, best.unsqueeze(-1).expand(*lead, 1, 4)).squeeze(-2)
+        found = valid.any(dim=-1)
+        q = torch.where(found.unsqueeze(-1), q, self.start_q.expand(*lead, 4))
+        return q, found
+
+    def inverse_candidates(
+        self,
+        point: torch.Tensor,
+        approach_samples: int = 24,
+        approach_elevation: tuple[float, float] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every closed-form inverse-kinematics solution of the tool point, valid or not.
+
+        The 4-DOF arm has one redundant degree of freedom for a point target: the approach angle
+        ``φ = θ2 + θ3 + θ4`` of the last link in the arm's plane. For each of ``approach_samples``
+        values of ``φ``, both elbow branches and both base headings, the planar 2-link problem is
+        solved in closed form.
+
+        Args:
+            point: Tool point targets in the world frame, ``(..., 3)``.
+            approach_samples: Number of approach angles ``P``.
+            approach_elevation: As in :meth:`inverse`.
+
+        Returns:
+            ``(q, valid)``: ``(..., 4 P, 4)`` joint angles and ``(..., 4 P)`` bool, True where the
+            solution exists, lies inside the joint limits and inside ``approach_elevation``.
         """
         if not self.has_closed_form_inverse:
             raise NotImplementedError(
@@ -301,17 +336,13 @@ class Arm:
         candidates = candidates.reshape(*lead, -1, 4)
         reachable = reachable.unsqueeze(-1).expand(*reachable.shape, 2).reshape(*lead, -1)
 
-        # Keep the valid candidate nearest the reference configuration
-        ref = self.start_q if reference is None else reference
-        ref = ref.expand(*lead, 4) if ref.dim() == 1 else ref
         valid = reachable & self.within_limits(candidates)
-        cost = (candidates - ref.unsqueeze(-2)).abs().sum(dim=-1)
-        cost = torch.where(valid, cost, torch.full_like(cost, float("inf")))
-        best = cost.argmin(dim=-1, keepdim=True)
-        q = torch.gather(candidates, -2, best.unsqueeze(-1).expand(*lead, 1, 4)).squeeze(-2)
-        found = valid.any(dim=-1)
-        q = torch.where(found.unsqueeze(-1), q, self.start_q.expand(*lead, 4))
-        return q, found
+        if approach_elevation is not None:
+            # The last link's elevation is the approach angle's vertical part (whatever the heading)
+            lift = (torch.sin(phi) * sign)[None, :, None].expand(2, -1, 2).reshape(-1)  # (2·P·2,)
+            low, high = approach_elevation
+            valid = valid & (lift >= math.sin(low)) & (lift <= math.sin(high))
+        return candidates, valid
 
     # ------------------------------------------------------------------ internals
     def _serial_steps(self) -> list[_FrameStep]:

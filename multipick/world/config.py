@@ -41,9 +41,27 @@ class SceneConfig:
     obstacle_candidates: int = 3
     """Placements tried per obstacle before its slot is left empty."""
 
+    # Grapes
+    num_bunches: int = 1
+    """Bunches per episode, each with a stem cutting point and a hold point below it."""
+    hold_drop: float = 0.08
+    """How far the hold point (where the gripper takes the bunch) lies below the stem cutting point (m)."""
+    bunch_radius: float = 0.03
+    """Radius of a bunch's capsule (m)."""
+    bunch_length: float = 0.06
+    """Length of a bunch's capsule, hanging down from the hold point (m)."""
+    bunch_spacing: float = 0.1
+    """Smallest distance between the stems of two bunches of one episode (m)."""
+    arm_clearance: float = 0.02
+    """Smallest gap between the picker's pose at a stem and the collector's pose at its hold point (m)."""
+    cutter_approach_deg: tuple[float, float] = (-90.0, 20.0)
+    """With two arms, the elevation range of the picker's last link at a stem (deg; −90 comes straight down)."""
+    gripper_approach_deg: tuple[float, float] = (-20.0, 90.0)
+    """With two arms, the elevation range of the collector's last link at a hold point (deg; 90 comes straight up)."""
+
     # Targets
     target_radius: tuple[float, float] = (0.25, 0.55)
-    """Range of the target's distance from the shoulder (m)."""
+    """Range of the target's distance from the sector origin: the shoulder, or the mid-point of both shoulders (m)."""
     target_azimuth_deg: float = 60.0
     """Largest target azimuth either side of the arm's forward axis (deg)."""
     target_elevation_deg: tuple[float, float] = (-30.0, 40.0)
@@ -52,6 +70,22 @@ class SceneConfig:
     """Smallest distance between the start tool point and the target (m)."""
     target_candidates: int = 4
     """Target points drawn per reset; the first one inverse kinematics reaches is kept."""
+
+    # Grid collection box (used when a task has a collector)
+    grid_rows: int = 3
+    """Rows of cells in the collection box."""
+    grid_cols: int = 3
+    """Columns of cells in the collection box."""
+    cell_size: float = 0.08
+    """Side of a square cell (m)."""
+    box_centre: tuple[float, float] = (0.1, -0.7)
+    """Centre of the collection box on the deck, x and y (m)."""
+    box_top_z: float = -0.3
+    """Height of the box's rim (m); the box is solid from the deck up to it."""
+    place_height: float = 0.12
+    """Height above the rim of the point where the gripper releases a bunch into its cell (m)."""
+    fixture_clearance: float = 0.01
+    """Smallest gap between a target pose (at a stem, hold point or cell) and the deck or the box (m)."""
 
     # Platform and motion
     ground_z: float = -0.35
@@ -69,6 +103,15 @@ class SceneConfig:
         check_range("target_candidates", self.target_candidates, 1, 256)
         check_range("target_azimuth_deg", self.target_azimuth_deg, 0.0, 180.0)
         check_range("action_step_deg", self.action_step_deg, 0.0, 45.0, open_low=True)
+        check_range("num_bunches", self.num_bunches, 1, 64)
+        check_range("grid_rows", self.grid_rows, 1, 64)
+        check_range("grid_cols", self.grid_cols, 1, 64)
+        for name in ("cell_size", "bunch_radius", "bunch_length"):
+            check_range(name, getattr(self, name), 0.0, open_low=True)
+        for name in ("hold_drop", "bunch_spacing", "arm_clearance", "place_height", "fixture_clearance"):
+            check_range(name, getattr(self, name), 0.0)
+        if self.box_top_z <= self.ground_z:
+            raise ValueError(f"box_top_z={self.box_top_z!r} must lie above the deck (ground_z={self.ground_z!r})")
         for name in ("target_clearance", "start_clearance", "goal_clearance", "min_target_distance"):
             check_range(name, getattr(self, name), 0.0)
         for name in (
@@ -79,6 +122,8 @@ class SceneConfig:
             "leaf_half_thickness",
             "target_radius",
             "target_elevation_deg",
+            "cutter_approach_deg",
+            "gripper_approach_deg",
         ):
             low, high = getattr(self, name)
             if low > high:

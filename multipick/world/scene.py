@@ -11,7 +11,12 @@ from dataclasses import dataclass
 
 import torch
 
-from multipick.geometry.distance import capsule_obb_distance, obb_support_half_widths, point_obb_signed_distance
+from multipick.geometry.distance import (
+    capsule_capsule_distance,
+    capsule_obb_distance,
+    obb_support_half_widths,
+    point_obb_signed_distance,
+)
 from multipick.geometry.rotations import random_rotation
 from multipick.robot.arm import Arm
 from multipick.world.config import SceneConfig
@@ -19,7 +24,7 @@ from multipick.world.random import uniform
 
 # First draw index of each use of a world's stream in one reset (rounds of rejection sampling
 # take consecutive blocks inside their range).
-_DRAWS = {"target": 0, "count": 4096, "obstacles": 8192}
+_DRAWS = {"target": 0, "count": 1 << 20, "cells": (1 << 20) + 1, "obstacles": 1 << 21}
 _TARGET_ROUNDS = 8
 # Approach angles inverse kinematics tries per target candidate while sampling.
 TARGET_APPROACH_SAMPLES = 16
@@ -44,61 +49,93 @@ class Obstacles:
         return obb_support_half_widths(self.rotation, self.half_extents)
 
 
-def sample_targets(
-    arm: Arm, config: SceneConfig, keys: torch.Tensor, start_points: torch.Tensor, draw_round=None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Tool targets that the arm reaches inside its joint limits, with their IK configuration.
+def sample_bunches(
+    arms: list[Arm],
+    roles: tuple[str, ...],
+    config: SceneConfig,
+    keys: torch.Tensor,
+    start_points: torch.Tensor,
+    box: tuple[torch.Tensor, torch.Tensor] | None,
+    draw_round=None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``num_bunches`` bunches per world that every arm reaches inside its joint limits.
 
-    Each round draws ``target_candidates`` points per world (see :func:`target_round`); worlds
-    left without a valid candidate draw another round, up to ``_TARGET_ROUNDS``.
+    Bunches are drawn one after the other; each round draws ``target_candidates`` stems per world
+    (see :func:`bunch_round`) and worlds left without a valid candidate draw another round, up to
+    ``_TARGET_ROUNDS``.
 
     Args:
-        arm: The arm that must reach the targets.
+        arms: The arms, one per agent.
+        roles: Each arm's role: the ``picker`` reaches the stem, the ``collector`` the hold point.
         config: Scene configuration.
         keys: Stream keys of the worlds being reset, ``(n,)``.
-        start_points: The arm's joint points in its start pose, ``(n_joints + 1, 3)``.
-        draw_round: :func:`target_round` or a compiled version of it.
+        start_points: Every arm's joint points in its start pose, ``(A, n_joints + 1, 3)``.
+        box: The collection box as ``(centre (3,), half_extents (3,))``, or None without one.
+        draw_round: :func:`bunch_round` or a compiled version of it.
 
     Returns:
-        ``(target, goal_q)``: ``(n, 3)`` points and ``(n, n_joints)`` configurations reaching them.
+        ``(stem, hold, goal_q)``: ``(n, N, 3)`` stem cutting points, ``(n, N, 3)`` hold points and
+        ``(n, N, A, n_joints)`` each arm's configuration at its point of each bunch.
     """
-    draw_round = target_round if draw_round is None else draw_round
-    count = config.target_candidates
-    target, goal_q, found = draw_round(arm, config, keys, start_points, torch.zeros((), dtype=torch.int64))
-    for round_index in range(1, _TARGET_ROUNDS):
-        if bool(found.all()):
-            return target, goal_q
-        first_draw = torch.tensor(round_index * count * 3, dtype=torch.int64)
-        more_target, more_q, more_found = draw_round(arm, config, keys, start_points, first_draw)
-        take = more_found & ~found
-        target = torch.where(take.unsqueeze(-1), more_target, target)
-        goal_q = torch.where(take.unsqueeze(-1), more_q, goal_q)
-        found = found | take
-    if bool(found.all()):
-        return target, goal_q
-    raise RuntimeError(
-        "no reachable target found after "
-        f"{_TARGET_ROUNDS * count} candidates; the target region (target_radius, target_azimuth_deg, "
-        "target_elevation_deg) lies outside the arm's workspace"
-    )
+    draw_round = bunch_round if draw_round is None else draw_round
+    n, N, A, count = keys.shape[0], config.num_bunches, len(arms), config.target_candidates
+    device = keys.device
+    stems = torch.zeros(n, N, 3, device=device)
+    goal_q = torch.zeros(n, N, A, arms[0].n_joints, device=device)
+    for bunch in range(N):
+        earlier = torch.arange(N, device=device) < bunch  # (N,) bunches already drawn
+        found = torch.zeros(n, dtype=torch.bool, device=device)
+        for round_index in range(_TARGET_ROUNDS):
+            first_draw = torch.tensor((bunch * _TARGET_ROUNDS + round_index) * count * 3, dtype=torch.int64)
+            stem, q, valid = draw_round(arms, roles, config, keys, start_points, box, stems, earlier, first_draw)
+            take = valid & ~found
+            stems[:, bunch] = torch.where(take.unsqueeze(-1), stem, stems[:, bunch])
+            goal_q[:, bunch] = torch.where(take[:, None, None], q, goal_q[:, bunch])
+            found = found | take
+            if bool(found.all()):
+                break
+        else:
+            raise RuntimeError(
+                f"no reachable bunch found after {_TARGET_ROUNDS * count} candidates; the target region "
+                "(target_radius, target_azimuth_deg, target_elevation_deg) lies outside the arms' common "
+                "workspace, or bunch_spacing / arm_clearance leave no room"
+            )
+    hold = stems - torch.tensor([0.0, 0.0, config.hold_drop], device=device)
+    return stems, hold, goal_q
 
 
-def target_round(
-    arm: Arm, config: SceneConfig, keys: torch.Tensor, start_points: torch.Tensor, first_draw: torch.Tensor
+def bunch_round(
+    arms: list[Arm],
+    roles: tuple[str, ...],
+    config: SceneConfig,
+    keys: torch.Tensor,
+    start_points: torch.Tensor,
+    box: tuple[torch.Tensor, torch.Tensor] | None,
+    earlier_stems: torch.Tensor,
+    earlier: torch.Tensor,
+    first_draw: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """One round of target candidates: the first that inverse kinematics reaches is kept.
+    """One round of bunch candidates: the first that every arm reaches is kept.
 
-    Candidates are drawn in a spherical sector in front of the shoulder; a candidate is valid when
-    inverse kinematics reaches it inside the joint limits, its pose clears the deck, and it lies
-    at least ``min_target_distance`` from the start tool point.
+    Stems are drawn in a spherical sector in front of the shoulders (their mid-point when there
+    are two arms). A candidate is valid when inverse kinematics reaches each arm's point (the
+    stem for the picker, the hold point for the collector) inside the joint limits (with two arms,
+    inside each one's approach range: ``cutter_approach_deg``, ``gripper_approach_deg``), every such pose
+    keeps ``fixture_clearance`` from the deck and the box, the two arms' poses keep
+    ``arm_clearance`` from each other, each point lies at least ``min_target_distance`` from its
+    arm's start tool point, and the stem keeps ``bunch_spacing`` from the earlier bunches.
+
+    Args:
+        earlier_stems: Stems drawn so far, ``(n, N, 3)``.
+        earlier: Which of them count, ``(N,)`` bool.
+        first_draw: First draw index of the round in the world's stream.
 
     Returns:
-        ``(target (n, 3), goal_q (n, n_joints), found (n,))``; where nothing was found the target
-        is zero and the pose is the start pose.
+        ``(stem (n, 3), goal_q (n, A, n_joints), found (n,))``; where nothing was found the stem is
+        zero and the poses are the start poses.
     """
-    n = keys.shape[0]
-    shoulder = start_points[1] if arm.n_joints > 1 else start_points[0]
-    count = config.target_candidates
+    n, A, count = keys.shape[0], len(arms), config.target_candidates
+    shoulders = start_points[:, 1] if arms[0].n_joints > 1 else start_points[:, 0]  # (A, 3)
     u = uniform(keys, _DRAWS["target"] + first_draw, count * 3).view(n, count, 3)
     radius = config.target_radius[0] + u[..., 0] * (config.target_radius[1] - config.target_radius[0])
     azimuth = math.radians(config.target_azimuth_deg) * (2 * u[..., 1] - 1)
@@ -107,21 +144,92 @@ def target_round(
     direction = torch.stack(
         (torch.cos(elevation) * torch.cos(azimuth), torch.cos(elevation) * torch.sin(azimuth), torch.sin(elevation)),
         dim=-1,
-    )  # (n, C, 3) in the base frame
-    points = shoulder + (radius.unsqueeze(-1) * direction) @ arm.base_rotation.T
-    q, reachable = arm.inverse(points, approach_samples=TARGET_APPROACH_SAMPLES)
-    # Capsules lie between joint points, so the lowest joint point bounds the pose's lowest surface
-    lowest = arm.joint_positions(q)[..., 2].amin(dim=-1)  # (n, C)
-    clears_deck = lowest - arm.max_radius > config.ground_z
-    far_enough = (points - start_points[-1]).norm(dim=-1) >= config.min_target_distance
-    valid = reachable & clears_deck & far_enough  # (n, C)
-    first = valid.to(torch.int8).argmax(dim=-1, keepdim=True)  # index of the first valid candidate
+    )  # (n, C, 3) in the first arm's base frame
+    stem = shoulders.mean(dim=0) + (radius.unsqueeze(-1) * direction) @ arms[0].base_rotation.T
+    drop = torch.tensor([0.0, 0.0, config.hold_drop], device=keys.device)
+    valid = (stem - drop)[..., 2] - config.bunch_length - config.bunch_radius > config.ground_z  # the bunch hangs clear of the deck
+    poses, capsules = [], []
+    for a, (arm, role) in enumerate(zip(arms, roles)):
+        point = stem if role == "picker" else stem - drop
+        # Two arms at one bunch keep apart: the cutter comes from above, the gripper from below
+        approach = config.cutter_approach_deg if role == "picker" else config.gripper_approach_deg
+        approach = tuple(math.radians(v) for v in approach) if A == 2 else None
+        q, reachable = arm.inverse(point, approach_samples=TARGET_APPROACH_SAMPLES, approach_elevation=approach)
+        segments = arm.link_segments(q)  # (n, C, L, 2, 3)
+        clearance = fixture_gap(segments, arm.link_radii, config, box)  # (n, C)
+        far_enough = (point - start_points[a, -1]).norm(dim=-1) >= config.min_target_distance
+        valid = valid & reachable & (clearance >= config.fixture_clearance) & far_enough
+        poses.append(q)
+        capsules.append(segments)
+    if A == 2:
+        gap = capsule_capsule_distance(
+            capsules[0][:, :, :, None, 0], capsules[0][:, :, :, None, 1], arms[0].link_radii[:, None],
+            capsules[1][:, :, None, :, 0], capsules[1][:, :, None, :, 1], arms[1].link_radii[None, :],
+        ).flatten(2).amin(dim=-1)  # (n, C)  # fmt: skip
+        valid = valid & (gap >= config.arm_clearance)
+    spacing = (stem.unsqueeze(2) - earlier_stems.unsqueeze(1)).norm(dim=-1)  # (n, C, N)
+    valid = valid & ((spacing >= config.bunch_spacing) | ~earlier).all(dim=-1)
+    goal_q = torch.stack(poses, dim=2)  # (n, C, A, n_joints)
+    first = valid.to(torch.int8).argmax(dim=-1)  # index of the first valid candidate
     found = valid.any(dim=-1)
-    target = torch.gather(points, 1, first.unsqueeze(-1).expand(n, 1, 3)).squeeze(1)
-    goal_q = torch.gather(q, 1, first.unsqueeze(-1).expand(n, 1, arm.n_joints)).squeeze(1)
-    target = torch.where(found.unsqueeze(-1), target, torch.zeros_like(target))
-    goal_q = torch.where(found.unsqueeze(-1), goal_q, arm.start_q.expand(n, arm.n_joints))
-    return target, goal_q, found
+    rows = torch.arange(n, device=keys.device)
+    stem, goal_q = stem[rows, first], goal_q[rows, first]
+    stem = torch.where(found.unsqueeze(-1), stem, torch.zeros_like(stem))
+    start_q = torch.stack([arm.start_q for arm in arms])  # (A, n_joints)
+    goal_q = torch.where(found[:, None, None], goal_q, start_q)
+    return stem, goal_q, found
+
+
+def fixture_gap(
+    capsules: torch.Tensor, radii: torch.Tensor, config: SceneConfig, box: tuple[torch.Tensor, torch.Tensor] | None
+) -> torch.Tensor:
+    """Smallest gap between an arm's capsules and the deck or the collection box.
+
+    Args:
+        capsules: ``(..., L, 2, 3)``.
+        radii: ``(L,)``.
+        box: ``(centre (3,), half_extents (3,))`` of the box, or None.
+
+    Returns:
+        ``(...)``.
+    """
+    gap = (capsules[..., 2].amin(dim=-1) - radii - config.ground_z).amin(dim=-1)
+    if box is not None:
+        centre, half = box
+        box_gap, _ = capsule_obb_distance(
+            capsules[..., 0, :], capsules[..., 1, :], radii, centre, torch.eye(3, device=centre.device), half
+        )
+        gap = torch.minimum(gap, box_gap.amin(dim=-1))
+    return gap
+
+
+def grid_cells(config: SceneConfig, device="cpu") -> torch.Tensor:
+    """Placement points of the collection box's cells, row by row, ``(rows · cols, 3)``.
+
+    A cell's placement point lies ``place_height`` above the rim at the cell's centre.
+    """
+    rows, cols, size = config.grid_rows, config.grid_cols, config.cell_size
+    r = (torch.arange(rows, dtype=torch.float32) - (rows - 1) / 2) * size
+    c = (torch.arange(cols, dtype=torch.float32) - (cols - 1) / 2) * size
+    rr, cc = torch.meshgrid(r, c, indexing="ij")
+    x = config.box_centre[0] + cc.reshape(-1)
+    y = config.box_centre[1] + rr.reshape(-1)
+    z = torch.full_like(x, config.box_top_z + config.place_height)
+    return torch.stack((x, y, z), dim=-1).to(device)
+
+
+def box_bounds(config: SceneConfig, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
+    """The collection box as an axis-aligned solid from the deck to its rim: ``(centre (3,), half_extents (3,))``."""
+    half_x, half_y = config.grid_cols * config.cell_size / 2, config.grid_rows * config.cell_size / 2
+    half_z = (config.box_top_z - config.ground_z) / 2
+    centre = torch.tensor([config.box_centre[0], config.box_centre[1], config.ground_z + half_z], device=device)
+    return centre, torch.tensor([half_x, half_y, half_z], device=device)
+
+
+def assign_cells(keys: torch.Tensor, num_bunches: int, num_cells: int) -> torch.Tensor:
+    """A distinct free cell for every bunch of an episode, ``(n, num_bunches)`` int64."""
+    draws = uniform(keys, _DRAWS["cells"], num_cells)  # (n, C): a random order of the cells
+    return draws.argsort(dim=-1)[:, :num_bunches]
 
 
 def sample_obstacles(
@@ -139,8 +247,8 @@ def sample_obstacles(
     Args:
         config: Scene configuration.
         keys: Stream keys, ``(n,)``.
-        line_start: Start tool point the line starts from, ``(n, 3)``.
-        line_end: Target point the line ends at, ``(n, 3)``.
+        line_start: Where each slot's line starts (an arm's start tool point), ``(n, K, 3)``.
+        line_end: Where each slot's line ends (that arm's target), ``(n, K, 3)``.
         targets: Every target of the world that obstacles must keep clear of, ``(n, G, 3)``.
         keep_clear: Capsules the obstacles must not touch (start and goal poses), ``(n, C, 2, 3)``.
         keep_clear_radius: Their radii, ``(C,)``.
@@ -155,10 +263,10 @@ def sample_obstacles(
     u = uniform(keys, _DRAWS["obstacles"], K * C * draws).view(n, K, C, draws)
 
     # Centres: along the line, offset in the plane perpendicular to it
-    along = line_end - line_start  # (n, 3)
+    along = line_end - line_start  # (n, K, 3)
     axis = along / along.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     helper = torch.where(
-        axis[:, 2:3].abs() < 0.9, torch.tensor([0.0, 0.0, 1.0], device=device), torch.tensor([1.0, 0.0, 0.0], device=device)
+        axis[..., 2:3].abs() < 0.9, torch.tensor([0.0, 0.0, 1.0], device=device), torch.tensor([1.0, 0.0, 0.0], device=device)
     )
     side = torch.linalg.cross(axis, helper)
     side = side / side.norm(dim=-1, keepdim=True)
@@ -168,10 +276,10 @@ def sample_obstacles(
     offset = config.obstacle_spread * torch.sqrt(u[..., 1])
     angle = 2 * math.pi * u[..., 2]
     centre = (
-        line_start[:, None, None]
-        + fraction.unsqueeze(-1) * along[:, None, None]
-        + (offset * torch.cos(angle)).unsqueeze(-1) * side[:, None, None]
-        + (offset * torch.sin(angle)).unsqueeze(-1) * up[:, None, None]
+        line_start[:, :, None]
+        + fraction.unsqueeze(-1) * along[:, :, None]
+        + (offset * torch.cos(angle)).unsqueeze(-1) * side[:, :, None]
+        + (offset * torch.sin(angle)).unsqueeze(-1) * up[:, :, None]
     )  # (n, K, C, 3)
 
     # Kinds and sizes: rigid canes are long and thin, flexible leaves are flat

@@ -1,4 +1,4 @@
-"""The batched world: ``B`` independent worlds of arms, a grape bunch and obstacles, as tensors."""
+"""The batched world: ``B`` independent worlds of arms, grape bunches, a collection box and obstacles."""
 
 from __future__ import annotations
 
@@ -10,81 +10,124 @@ from multipick.geometry.distance import capsule_capsule_distance, capsule_obb_di
 from multipick.robot.arm import Arm
 from multipick.world.config import SceneConfig
 from multipick.world.random import stream_keys, world_seeds
-from multipick.world.scene import Obstacles, sample_obstacles, sample_targets, target_round
+from multipick.world.scene import (
+    Obstacles,
+    assign_cells,
+    box_bounds,
+    bunch_round,
+    fixture_gap,
+    grid_cells,
+    sample_bunches,
+    sample_obstacles,
+)
 
-# Gap reported for capsule–obstacle pairs beyond any use (observations clip well below it).
+# Gap reported for pairs beyond any use (observations clip well below it).
 FAR = 10.0
 # Most worlds whose scenes are drawn in one call.
 DRAW_CHUNK = 32
+ROLES = ("picker", "collector")
 
 
 class World:
-    """``B`` worlds with ``A`` arms on one platform, one bunch to pick and ``K`` obstacle slots each.
+    """``B`` worlds with ``A`` arms on one platform, ``N`` bunches and ``K`` obstacle slots each.
 
     Every tensor has the world index first. ``reset_idx`` redraws the scenes of the given worlds
     only, each from its own seeded stream (world ``i`` of a run seeded ``s`` has seed ``s + i``).
 
-    Shapes: ``n`` joints per arm, ``L`` capsules per arm, ``K`` obstacle slots.
+    The ``picker`` arm cuts stems; the ``collector`` arm holds bunches below the stem and carries
+    them to the cells of the collection box, which exists whenever there is a collector. While
+    :attr:`carrying` is set, a cut bunch hangs from the collector's gripper as a vertical capsule
+    that collides like a link.
+
+    Shapes: ``n`` joints per arm, ``L`` capsules per arm, ``N`` bunches, ``K`` obstacle slots,
+    ``C`` grid cells.
 
     Args:
         arms: One arm per agent (all with the same number of joints and capsules).
+        roles: Each arm's role, ``picker`` or ``collector`` (at most one of each).
         scene: Scene configuration.
         num_worlds: ``B``.
         seed: Run seed.
         device: Torch device of every tensor.
         compile: Fuse the move (kinematics and distances) into one kernel with ``torch.compile``.
+        start_holding: Start every episode with the collector in its pose at the first bunch's hold
+            point, carrying that bunch (the ``collect`` task).
     """
 
     def __init__(
-        self, arms: list[Arm], scene: SceneConfig, num_worlds: int, seed: int = 0, device="cpu", compile: bool = False
+        self,
+        arms: list[Arm],
+        roles: tuple[str, ...],
+        scene: SceneConfig,
+        num_worlds: int,
+        seed: int = 0,
+        device="cpu",
+        compile: bool = False,
+        start_holding: bool = False,
     ):
         if num_worlds < 1:
             raise ValueError(f"num_worlds={num_worlds} must be >= 1")
         if len({(arm.n_joints, arm.n_capsules) for arm in arms}) != 1:
             raise ValueError("all arms of a world need the same number of joints and capsules")
-        self.device = torch.device(device)
-        self.arms = [arm.to(self.device) for arm in arms]
+        if len(roles) != len(arms) or len(set(roles)) != len(roles) or not set(roles) <= set(ROLES):
+            raise ValueError(f"roles={roles!r} must name each arm once, from {ROLES!r}")
+        self.device = dev = torch.device(device)
+        self.arms = [arm.to(dev) for arm in arms]
+        self.roles = tuple(roles)
+        self.picker = roles.index("picker") if "picker" in roles else None
+        self.collector = roles.index("collector") if "collector" in roles else None
+        if start_holding and self.collector is None:
+            raise ValueError("start_holding needs a collector arm")
+        self.start_holding = start_holding
         self.scene = scene
         self.num_worlds = B = num_worlds
         self.num_arms = A = len(arms)
         self.n_joints = n = arms[0].n_joints
         self.n_capsules = L = arms[0].n_capsules
+        self.num_bunches = N = scene.num_bunches
         K = scene.num_obstacles
-        dev = self.device
         self.action_step = math.radians(scene.action_step_deg)
         self.joint_lower = torch.stack([arm.joint_lower for arm in self.arms])  # (A, n)
         self.joint_upper = torch.stack([arm.joint_upper for arm in self.arms])  # (A, n)
-        self.start_q = torch.stack([arm.start_q for arm in self.arms])  # (A, n)
+        self.start_q = torch.stack([arm.start_q for arm in self.arms])  # (A, n) home pose of every arm
         self.link_radii = torch.stack([arm.link_radii for arm in self.arms])  # (A, L)
+        start_points, _ = self._kinematics(self.start_q.unsqueeze(0))
+        self.start_points = start_points[0]  # (A, n + 1, 3) joint points of the home pose
+        self.home_tool = self.start_points[:, -1]  # (A, 3)
+
+        # Grid collection box: a solid block on the deck, cells on its top
+        self.box = box_bounds(scene, dev) if self.collector is not None else None
+        self.cell_point = grid_cells(scene, dev)  # (C, 3) where a bunch is released into each cell
+        self.num_cells = C = self.cell_point.shape[0]
+        if self.collector is not None:
+            if N > C:
+                raise ValueError(f"num_bunches={N} needs as many free cells; the box has {C} (grid_rows x grid_cols)")
+            self.cell_q = self._cell_poses()  # (C, n) the collector's pose at each cell
+        else:
+            self.cell_q = torch.zeros(C, n, device=dev)
+
         self._move = torch.compile(self._moved, dynamic=False) if compile else self._moved
         # Scene draws run on fixed-size chunks of worlds, so a compiled draw never meets a new shape
         self.draw_chunk = min(num_worlds, DRAW_CHUNK)
-        self._target_round = torch.compile(target_round, dynamic=False) if compile else target_round
+        self._bunch_round = torch.compile(bunch_round, dynamic=False) if compile else bunch_round
         self._draw_obstacles = torch.compile(self._obstacles_for, dynamic=False) if compile else self._obstacles_for
-        start_points, start_capsules = self._kinematics(self.start_q.unsqueeze(0))
-        self.start_points = start_points[0]  # (A, n + 1, 3) joint points of the start pose
-        self.start_capsules = start_capsules[0]  # (A, L, 2, 3)
-        # Capsules obstacles keep clear of: every arm's start pose, then the picker's goal pose
-        self._keep_clear_radii = torch.cat((self.link_radii.reshape(-1), self.link_radii[0]))
-        self._keep_clear_gaps = torch.cat(
-            (
-                torch.full((A * L,), scene.start_clearance, device=dev),
-                torch.full((L,), scene.goal_clearance, device=dev),
-            )
-        )
 
         # Streams
         self.world_seed = world_seeds(seed, B, dev)  # (B,)
         self.episode = torch.zeros(B, dtype=torch.int64, device=dev)  # (B,) episode index of each world
 
         # Arms
-        self.q = self.start_q.expand(B, A, n).clone()  # (B, A, n)
+        self.episode_start_q = self.start_q.expand(B, A, n).clone()  # (B, A, n) pose each episode starts in
+        self.q = self.episode_start_q.clone()  # (B, A, n)
         self.joint_points = torch.zeros(B, A, n + 1, 3, device=dev)  # every joint origin and the tool point
         self.link_capsules = torch.zeros(B, A, L, 2, 3, device=dev)  # capsule segments (start, end)
 
-        # Grapes: the bunch's stem cutting point, and the arm pose that reaches it
-        self.stem_point = torch.zeros(B, 3, device=dev)
-        self.goal_q = torch.zeros(B, n, device=dev)
+        # Grapes: stem cutting points, hold points, assigned cells and each arm's pose at its point
+        self.stem_point = torch.zeros(B, N, 3, device=dev)
+        self.hold_point = torch.zeros(B, N, 3, device=dev)
+        self.bunch_cell = torch.zeros(B, N, dtype=torch.int64, device=dev)
+        self.goal_q = torch.zeros(B, N, A, n, device=dev)
+        self.carrying = torch.zeros(B, dtype=torch.bool, device=dev)  # a cut bunch hangs from the gripper
 
         # Obstacles
         self.obstacles = Obstacles(
@@ -99,7 +142,8 @@ class World:
         # Contact geometry of the current configuration
         self.obstacle_gap = torch.full((B, A, L, K), FAR, device=dev)  # capsule–obstacle distance
         self.closest_param = torch.zeros(B, A, L, K, device=dev)  # segment parameter of the closest point
-        self.rigid_contact = torch.zeros(B, A, dtype=torch.bool, device=dev)  # touching a rigid obstacle or the deck
+        self.bunch_gap = torch.full((B, K), FAR, device=dev)  # carried bunch–obstacle distance
+        self.rigid_contact = torch.zeros(B, A, dtype=torch.bool, device=dev)  # a terminal contact
 
         self.reset_idx(torch.arange(B, device=dev))
 
@@ -110,7 +154,7 @@ class World:
         self.episode[env_ids] = 0
 
     def reset_idx(self, env_ids: torch.Tensor) -> None:
-        """Draws new scenes for the given worlds and puts their arms in the start pose.
+        """Draws new scenes for the given worlds and puts their arms in the episode's start pose.
 
         Args:
             env_ids: Indices of the worlds to reset, ``(m,)`` int64.
@@ -119,21 +163,34 @@ class World:
             return
         keys = stream_keys(self.world_seed[env_ids], self.episode[env_ids])
         self.episode[env_ids] += 1
-        stem, goal_q, obstacles, gap, param = self._draw_scenes(keys)
+        stem, hold, cells, goal_q, obstacles = self._draw_scenes(keys)
         self.stem_point[env_ids] = stem
+        self.hold_point[env_ids] = hold
+        self.bunch_cell[env_ids] = cells
         self.goal_q[env_ids] = goal_q
         for name in ("centre", "rotation", "half_extents", "flexible", "present"):
             getattr(self.obstacles, name)[env_ids] = getattr(obstacles, name)
         self.obstacle_support[env_ids] = obstacles.support
-        self.q[env_ids] = self.start_q
-        self.joint_points[env_ids] = self.start_points
-        self.link_capsules[env_ids] = self.start_capsules
-        self.obstacle_gap[env_ids] = gap
-        self.closest_param[env_ids] = param
-        self.rigid_contact[env_ids] = False  # the start pose keeps clear of obstacles and the deck
+        start_q = self.start_q.expand(env_ids.numel(), -1, -1).clone()
+        if self.start_holding:
+            start_q[:, self.collector] = goal_q[:, 0, self.collector]
+        self.episode_start_q[env_ids] = start_q
+        self.carrying[env_ids] = self.start_holding
+        self.place_arms(env_ids, start_q)
+
+    def place_arms(self, env_ids: torch.Tensor, q: torch.Tensor) -> None:
+        """Puts the arms of the given worlds in configuration ``q`` ``(m, A, n)`` and updates their contacts."""
+        o = self.obstacles
+        geometry = self._configured(
+            q.to(self.device), o.centre[env_ids], o.rotation[env_ids], o.half_extents[env_ids], o.flexible[env_ids],
+            self.carrying[env_ids],
+        )  # fmt: skip
+        for name, value in zip(("q", "joint_points", "link_capsules", "obstacle_gap", "closest_param",
+                                "bunch_gap", "rigid_contact"), geometry):  # fmt: skip
+            getattr(self, name)[env_ids] = value
 
     def _draw_scenes(self, keys: torch.Tensor):
-        """New scenes for the streams ``keys`` ``(m,)``: stem points, goal poses, obstacles, start-pose gaps.
+        """New scenes for the streams ``keys`` ``(m,)``: stems, hold points, cells, goal poses, obstacles.
 
         The worlds are drawn in chunks of :attr:`draw_chunk` (the last one padded by repeating its
         last key), so that the compiled draws always see the same shapes.
@@ -143,28 +200,90 @@ class World:
         parts = []
         for start in range(0, padded.shape[0], chunk):
             block = padded[start : start + chunk]
-            stem, goal_q = sample_targets(self.arms[0], self.scene, block, self.start_points[0], self._target_round)
-            parts.append((stem, goal_q, *self._draw_obstacles(block, stem, goal_q)))
-        stem, goal_q, centre, rotation, half, flexible, present, gap, param = (
+            stem, hold, goal_q = sample_bunches(
+                self.arms, self.roles, self.scene, block, self.start_points, self.box, self._bunch_round
+            )
+            cells = assign_cells(block, self.num_bunches, self.num_cells)
+            parts.append((stem, hold, cells, goal_q, *self._draw_obstacles(block, stem, hold, cells, goal_q)))
+        stem, hold, cells, goal_q, centre, rotation, half, flexible, present = (
             torch.cat(field)[:m] for field in zip(*parts)
         )
-        return stem, goal_q, Obstacles(centre, rotation, half, flexible, present), gap, param
+        return stem, hold, cells, goal_q, Obstacles(centre, rotation, half, flexible, present)
 
-    def _obstacles_for(self, keys: torch.Tensor, stem: torch.Tensor, goal_q: torch.Tensor):
-        """Obstacles of new scenes, clear of the stem, every arm's start pose and the picker's goal
-        pose, and the start pose's contact geometry among them."""
-        m = keys.shape[0]
-        goal_capsules = self.arms[0].link_segments(goal_q)  # (m, L, 2, 3)
-        keep_clear = torch.cat((self.start_capsules.reshape(1, -1, 2, 3).expand(m, -1, 2, 3), goal_capsules), dim=1)
+    def _obstacles_for(self, keys, stem, hold, cells, goal_q):
+        """Obstacles of new scenes near each arm's way to its targets, clear of every target and pose.
+
+        Slot ``k`` lies near line ``k mod (N · A)``: from arm ``a``'s start tool point to its point
+        of bunch ``j`` (the stem for the picker, the hold point for the collector), or, when the
+        collector starts holding a bunch, from there to the bunch's cell. Obstacles keep clear of
+        every stem, hold point and assigned cell, of the hanging bunches, of every arm's start pose,
+        and of every arm's pose at its targets.
+        """
+        m, N, A, L, K = keys.shape[0], self.num_bunches, self.num_arms, self.n_capsules, self.scene.num_obstacles
+        scene = self.scene
+        start_q = self.start_q.expand(m, -1, -1).clone()
+        if self.start_holding:
+            start_q[:, self.collector] = goal_q[:, 0, self.collector]
+        start_points, start_capsules = self._kinematics(start_q)  # (m, A, n + 1, 3), (m, A, L, 2, 3)
+        targets = torch.stack([stem if role == "picker" else hold for role in self.roles], dim=2)  # (m, N, A, 3)
+        keep_targets = [stem, hold]
+        keep_capsules = [start_capsules.reshape(m, A * L, 2, 3)]
+        keep_radii = [self.link_radii.reshape(-1)]
+        keep_gaps = [torch.full((A * L,), scene.start_clearance, device=self.device)]
+        for a, arm in enumerate(self.arms):
+            keep_capsules.append(arm.link_segments(goal_q[:, :, a]).reshape(m, N * L, 2, 3))
+            keep_radii.append(self.link_radii[a].repeat(N))
+            keep_gaps.append(torch.full((N * L,), scene.goal_clearance, device=self.device))
+        drop = torch.tensor([0.0, 0.0, scene.bunch_length], device=self.device)
+        bunches = [torch.stack((hold, hold - drop), dim=2)]  # (m, N, 2, 3) hanging bunches
+        if self.collector is not None:
+            cell_point = self.cell_point[cells]  # (m, N, 3)
+            keep_targets.append(cell_point)
+            keep_capsules.append(self.arms[self.collector].link_segments(self.cell_q[cells]).reshape(m, N * L, 2, 3))
+            keep_radii.append(self.link_radii[self.collector].repeat(N))
+            keep_gaps.append(torch.full((N * L,), scene.goal_clearance, device=self.device))
+            bunches.append(torch.stack((cell_point, cell_point - drop), dim=2))  # placed bunches
+        bunches = torch.cat(bunches, dim=1)
+        keep_capsules.append(bunches)
+        keep_radii.append(torch.full((bunches.shape[1],), scene.bunch_radius, device=self.device))
+        keep_gaps.append(torch.full((bunches.shape[1],), scene.goal_clearance, device=self.device))
+
+        # Lines the obstacles crowd: each arm's way to each of its targets
+        if self.start_holding:
+            line_start = start_points[:, self.collector, -1].unsqueeze(1)  # (m, 1, 3)
+            line_end = self.cell_point[cells[:, :1]]
+        else:
+            line_start = start_points[:, None, :, -1].expand(m, N, A, 3).reshape(m, N * A, 3)
+            line_end = targets.reshape(m, N * A, 3)
+        slot_line = torch.arange(K, device=self.device) % line_start.shape[1]
         obstacles = sample_obstacles(
-            self.scene, keys, self.start_points[0, -1].expand(m, 3), stem, stem.unsqueeze(1), keep_clear,
-            self._keep_clear_radii, self._keep_clear_gaps,
+            scene, keys, line_start[:, slot_line], line_end[:, slot_line], torch.cat(keep_targets, dim=1),
+            torch.cat(keep_capsules, dim=1), torch.cat(keep_radii), torch.cat(keep_gaps),
         )  # fmt: skip
-        gap, param = self._capsule_obstacle_distance(
-            self.start_capsules.expand(m, -1, -1, -1, -1), obstacles.centre, obstacles.rotation, obstacles.half_extents
-        )
         o = obstacles
-        return o.centre, o.rotation, o.half_extents, o.flexible, o.present, gap, param
+        return o.centre, o.rotation, o.half_extents, o.flexible, o.present
+
+    def _cell_poses(self) -> torch.Tensor:
+        """The collector's inverse-kinematics pose at every cell; a cell it cannot reach is a ``ValueError``."""
+        arm = self.arms[self.collector]
+        q, reachable = arm.inverse(self.cell_point)
+        drop = torch.tensor([0.0, 0.0, self.scene.bunch_length], device=self.device)
+        bunch = torch.stack((self.cell_point, self.cell_point - drop), dim=1)  # (C, 2, 3)
+        clearance = torch.minimum(
+            fixture_gap(arm.link_segments(q), arm.link_radii, self.scene, self.box),
+            fixture_gap(bunch.unsqueeze(1), torch.full((1,), self.scene.bunch_radius, device=self.device),
+                        self.scene, self.box),
+        )  # fmt: skip
+        bad = ~reachable | (clearance < 0)
+        if bool(bad.any()):
+            cell = int(bad.nonzero()[0, 0])
+            row, col = divmod(cell, self.scene.grid_cols)
+            point = [round(v, 3) for v in self.cell_point[cell].tolist()]
+            raise ValueError(
+                f"grid cell (row {row}, col {col}) at {point} is out of the collector's reach or its pose touches the "
+                "deck or the box; move the box (box_centre, box_top_z, place_height) or the collector's base"
+            )
+        return q
 
     # ------------------------------------------------------------------ motion
     def move(self, actions: torch.Tensor) -> None:
@@ -173,23 +292,56 @@ class World:
         Args:
             actions: ``(B, A, n)``.
         """
-        obstacles = self.obstacles
-        moved = self._move(self.q, actions, obstacles.centre, obstacles.rotation, obstacles.half_extents, obstacles.flexible)
-        self.q, self.joint_points, self.link_capsules, self.obstacle_gap, self.closest_param, self.rigid_contact = moved
+        o = self.obstacles
+        moved = self._move(self.q, actions, o.centre, o.rotation, o.half_extents, o.flexible, self.carrying)
+        (self.q, self.joint_points, self.link_capsules, self.obstacle_gap, self.closest_param, self.bunch_gap,
+         self.rigid_contact) = moved  # fmt: skip
 
-    def _moved(self, q, actions, centre, rotation, half_extents, flexible):
-        """Configuration, joint points, capsules, obstacle distances, closest parameters and rigid contacts after a move."""
+    def _moved(self, q, actions, centre, rotation, half_extents, flexible, carrying):
+        """The configuration after a move and its contact geometry (see :meth:`_configured`)."""
         q = torch.maximum(torch.minimum(q + actions.clamp(-1.0, 1.0) * self.action_step, self.joint_upper), self.joint_lower)
+        return self._configured(q, centre, rotation, half_extents, flexible, carrying)
+
+    def _configured(self, q, centre, rotation, half_extents, flexible, carrying):
+        """Joint points, capsules, obstacle distances, closest parameters, carried-bunch distances and
+        terminal contacts of configuration ``q`` ``(m, A, n)``.
+
+        A terminal contact is touching a rigid obstacle (every obstacle outside flexible mode), the
+        deck, the collection box or the other arm; the carried bunch touching any of them (or the
+        picker) is a contact of the collector.
+        """
         points, capsules = self._kinematics(q)
         gap, param = self._capsule_obstacle_distance(capsules, centre, rotation, half_extents)
-        touching = gap < 0  # (B, A, L, K)
-        # Outside flexible mode every obstacle counts as rigid
-        touching_rigid = touching & ~flexible[:, None, None, :] if self.scene.flexible else touching
-        deck_gap = (capsules[..., 2].amin(dim=-1) - self.link_radii - self.scene.ground_z).amin(dim=-1)
-        rigid_contact = touching_rigid.flatten(2).any(dim=-1) | (deck_gap < 0)  # (B, A)
+        rigid = ~flexible if self.scene.flexible else torch.ones_like(flexible)  # (m, K)
+        touching_rigid = (gap < 0) & rigid[:, None, None, :]  # (m, A, L, K)
+        rigid_contact = touching_rigid.flatten(2).any(dim=-1) | (fixture_gap(capsules, self.link_radii, self.scene, self.box) < 0)
         if self.num_arms > 1:
             rigid_contact = rigid_contact | (self.arm_gaps(capsules) < 0)
-        return q, points, capsules, gap, param, rigid_contact
+        bunch_gap = torch.full(centre.shape[:2], FAR, device=q.device)
+        if self.collector is not None:
+            bunch = self.bunch_capsule(points[:, self.collector, -1])  # (m, 2, 3)
+            radius = self.scene.bunch_radius
+            bunch_gap, _ = capsule_obb_distance(
+                bunch[:, None, 0], bunch[:, None, 1], radius, centre, rotation, half_extents
+            )  # (m, K)
+            bunch_touch = ((bunch_gap < 0) & rigid).any(dim=-1)
+            bunch_touch = bunch_touch | (fixture_gap(bunch.unsqueeze(1), torch.full((1,), radius, device=q.device),
+                                                     self.scene, self.box) < 0)  # fmt: skip
+            if self.picker is not None:
+                picker = capsules[:, self.picker]  # (m, L, 2, 3)
+                picker_gap = capsule_capsule_distance(
+                    bunch[:, None, 0], bunch[:, None, 1], radius, picker[:, :, 0], picker[:, :, 1], self.link_radii[self.picker]
+                ).amin(dim=-1)  # fmt: skip
+                bunch_touch = bunch_touch | (picker_gap < 0)
+            bunch_touch = bunch_touch & carrying
+            bunch_gap = torch.where(carrying.unsqueeze(-1), bunch_gap, torch.full_like(bunch_gap, FAR))
+            rigid_contact = rigid_contact | (bunch_touch.unsqueeze(-1) & (torch.arange(self.num_arms, device=q.device) == self.collector))
+        return q, points, capsules, gap, param, bunch_gap, rigid_contact
+
+    def bunch_capsule(self, gripper: torch.Tensor) -> torch.Tensor:
+        """The carried bunch hanging from gripper points ``(m, 3)``: capsule segments ``(m, 2, 3)``."""
+        drop = torch.tensor([0.0, 0.0, self.scene.bunch_length], device=gripper.device)
+        return torch.stack((gripper, gripper - drop), dim=1)
 
     def arm_gaps(self, capsules: torch.Tensor) -> torch.Tensor:
         """Smallest gap between each arm's capsules and any other arm's, ``(B, A)`` (exact segment–segment).
@@ -220,15 +372,20 @@ class World:
         """Terminal contacts and flexible penetration of every arm after the last move.
 
         Returns:
-            ``(collided, flexible_penetration)``: ``(B, A)`` bool — touching a rigid obstacle or the
-            deck (obstacles are all rigid outside flexible mode) — and ``(B, A)`` summed penetration
-            depth into flexible obstacles (m).
+            ``(collided, flexible_penetration)``: ``(B, A)`` bool — touching a rigid obstacle, the
+            deck, the box or the other arm (obstacles are all rigid outside flexible mode) — and
+            ``(B, A)`` summed penetration depth into flexible obstacles (m); the carried bunch's
+            depth, up to its radius, counts for the collector.
         """
         penetration = torch.zeros(self.num_worlds, self.num_arms, device=self.device)
         if self.scene.flexible:
-            pushed = (self.obstacle_gap < 0) & self.obstacles.flexible[:, None, None, :]
+            flexible = self.obstacles.flexible
+            pushed = (self.obstacle_gap < 0) & flexible[:, None, None, :]
             if bool(pushed.any()):
                 penetration = self._flexible_penetration(pushed)
+            if self.collector is not None:
+                bunch_depth = ((-self.bunch_gap).clamp_min(0.0) * flexible).sum(dim=-1)  # (B,)
+                penetration[:, self.collector] += bunch_depth
         return self.rigid_contact, penetration
 
     def _flexible_penetration(self, pushed: torch.Tensor) -> torch.Tensor:

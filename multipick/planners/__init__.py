@@ -1,0 +1,1 @@
+"""Controllers and planners that act on the batched environment without learning."""

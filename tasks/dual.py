@@ -1,0 +1,43 @@
+"""Task ``dual`` (the project's default): a picking arm and a collecting arm harvest several bunches.
+
+The collector's gripper reaches the bunch's hold point while the picker's cutter reaches its stem;
+the cut happens only while both are within ``tol``. The bunch then hangs from the gripper, which
+carries it to its cell of the grid collection box while the picker moves on to the next stem;
+placing it frees the collector for the next bunch. Team terms ``k_cut`` and ``k_place`` are paid to
+both agents. Success: every bunch placed in its cell, no collision, inside the step limit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from multipick.env.config import TaskConfig
+from multipick.env.task import Task
+from multipick.world.config import SceneConfig
+
+
+def _dual_scene() -> SceneConfig:
+    return SceneConfig(
+        num_bunches=3, target_candidates=8, target_azimuth_deg=40.0, target_radius=(0.3, 0.55),
+        target_elevation_deg=(-15.0, 35.0),
+    )
+
+
+@dataclass
+class DualConfig(TaskConfig):
+    """The ``dual`` task: picker and collector, three bunches, a 3 × 3 collection box."""
+
+    name: str = "dual"
+    """Task name."""
+    agents: tuple[str, ...] = ("picker", "collector")
+    """Both arms."""
+    max_steps: int = 600
+    """Step limit of an episode: room for three bunches cut, carried and placed."""
+    scene: SceneConfig = field(default_factory=_dual_scene)
+    """Scenes with three bunches per episode."""
+
+
+class DualTask(Task):
+    """Two cooperating arms: the whole task machine."""
+
+    config_class = DualConfig
