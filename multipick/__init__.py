@@ -10,7 +10,7 @@ __all__ = ["Arm", "make_env", "make_vec_env"]
 __version__ = "0.1.0"
 
 
-def make_env(task: str = "pick", *, seed: int | None = None, **overrides):
+def make_env(task: str = "dual", *, seed: int | None = None, **overrides):
     """A PettingZoo ``ParallelEnv`` of one world of ``task``.
 
     Args:
@@ -30,7 +30,7 @@ def make_env(task: str = "pick", *, seed: int | None = None, **overrides):
 
 
 def make_vec_env(
-    task: str = "pick",
+    task: str = "dual",
     num_envs: int = 1024,
     *,
     device: str = "cpu",

@@ -1,12 +1,10 @@
-"""The ``pick`` task as a PettingZoo ParallelEnv and as the batched environment."""
+"""The ``pick`` task: reaching, contacts, truncation, configuration, observation layout."""
 
 import numpy as np
 import pytest
 import torch
-from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 import multipick
-from multipick.env.vec_env import REWARD_TERMS
 
 
 def _random_actions(env, rng):
@@ -14,40 +12,6 @@ def _random_actions(env, rng):
 
 
 # ---------------------------------------------------------------------- PettingZoo
-def test_parallel_api_test_passes():
-    parallel_api_test(multipick.make_env("pick", seed=0), num_cycles=300)
-
-
-def test_pettingzoo_seed_test_passes():
-    parallel_seed_test(lambda: multipick.make_env("pick", seed=0))
-
-
-def test_spaces_and_agents():
-    env = multipick.make_env("pick", seed=0)
-    assert env.possible_agents == ["picker"]
-    space = env.action_space("picker")
-    assert space.shape == (4,) and float(space.low.min()) == -1.0 and float(space.high.max()) == 1.0
-    obs, infos = env.reset(seed=3)
-    assert obs["picker"].dtype == np.float32
-    assert env.state().shape == env.state_space.shape
-
-
-def test_observations_stay_inside_the_space_across_resets():
-    for observations in ("default", "minimal", "paper", "full"):
-        env = multipick.make_env("pick", seed=1, observations=observations)
-        rng = np.random.default_rng(0)
-        space = env.observation_space("picker")
-        obs, _ = env.reset(seed=1)
-        assert space.contains(obs["picker"]), observations
-        for _ in range(400):
-            if not env.agents:
-                obs, _ = env.reset()
-            else:
-                obs, *_ = env.step(_random_actions(env, rng))
-            assert space.contains(obs["picker"]), observations
-            assert env.state_space.contains(env.state())
-
-
 def test_observation_sets_have_different_sizes():
     sizes = {name: multipick.make_env("pick", seed=0, observations=name).observation_space("picker").shape[0]
              for name in ("minimal", "paper", "default", "full")}
@@ -55,110 +19,10 @@ def test_observation_sets_have_different_sizes():
     assert sizes["minimal"] == 4 * 2 + 3 + 1
 
 
-def test_multi_step_determinism_over_300_steps_with_resets():
-    envs = [multipick.make_env("pick", seed=7) for _ in range(2)]
-    rngs = [np.random.default_rng(5) for _ in range(2)]
-    first = [env.reset(seed=7)[0] for env in envs]
-    assert np.array_equal(first[0]["picker"], first[1]["picker"])
-    for _ in range(300):
-        outputs = []
-        for env, rng in zip(envs, rngs):
-            if not env.agents:
-                outputs.append((env.reset()[0],))
-            else:
-                outputs.append(env.step(_random_actions(env, rng)))
-        a, b = outputs
-        assert len(a) == len(b)
-        assert np.array_equal(a[0]["picker"], b[0]["picker"])
-        if len(a) > 1:
-            assert a[1] == b[1] and a[2] == b[2] and a[3] == b[3] and a[4] == b[4]
-
-
-def test_reward_terms_sum_to_the_reward_and_episode_sums_match():
-    env = multipick.make_env("pick", seed=2)
-    rng = np.random.default_rng(2)
-    env.reset(seed=2)
-    sums = dict.fromkeys(REWARD_TERMS, 0.0)
-    steps, path = 0, 0.0
-    while env.agents:
-        tool = env.world.tool_point[0, 0].clone()
-        _, rewards, _, _, infos = env.step(_random_actions(env, rng))
-        path += (env.world.tool_point[0, 0] - tool).norm().item()
-        parts = infos["picker"]["reward_terms"]
-        assert set(parts) == set(REWARD_TERMS)
-        assert sum(parts.values()) == pytest.approx(rewards["picker"], abs=1e-5)
-        for name in REWARD_TERMS:
-            sums[name] += parts[name]
-        steps += 1
-    episode = infos["picker"]["episode"]
-    assert episode["steps"] == steps
-    assert episode["path_length"] == pytest.approx(path, rel=1e-4)
-    for name in REWARD_TERMS:
-        assert episode[name] == pytest.approx(sums[name], abs=1e-4)
-    assert {"success", "collided", "steps", "path_length"} <= set(episode)
-
-
 # ---------------------------------------------------------------------- batched
-def test_batched_worlds_equal_single_world_environments():
-    B, seed, steps = 4, 11, 150
-    vec = multipick.make_vec_env("pick", num_envs=B, seed=seed)
-    singles = [multipick.make_env("pick", seed=seed + i) for i in range(B)]
-    obs, _ = vec.reset(seed=seed)
-    single_obs = [env.reset(seed=seed + i)[0]["picker"] for i, env in enumerate(singles)]
-    for i in range(B):
-        assert np.allclose(obs["picker"][i].numpy(), single_obs[i], atol=1e-5)
-    generator = torch.Generator().manual_seed(0)
-    finished = 0
-    for _ in range(steps):
-        action = torch.rand(B, 4, generator=generator) * 2 - 1
-        obs, rewards, terms, truncs, infos = vec.step({"picker": action})
-        for i, env in enumerate(singles):
-            s_obs, s_rew, s_term, s_trunc, s_info = env.step({"picker": action[i].numpy()})
-            assert rewards["picker"][i].item() == pytest.approx(s_rew["picker"], abs=1e-5)
-            assert bool(terms["picker"][i]) == s_term["picker"] and bool(truncs["picker"][i]) == s_trunc["picker"]
-            for name in REWARD_TERMS:
-                assert infos["picker"]["reward_terms"][name][i].item() == pytest.approx(
-                    s_info["picker"]["reward_terms"][name], abs=1e-5
-                )
-            if not env.agents:  # the batched world has reset itself in place: so does the single one
-                finished += 1
-                s_obs, _ = env.reset()
-            assert np.allclose(obs["picker"][i].numpy(), s_obs["picker"], atol=1e-4)
-    assert finished > 0  # the comparison crossed at least one reset
-
-
-def test_partial_reset_touches_only_the_finished_worlds():
-    B = 6
-    env = multipick.make_vec_env("pick", num_envs=B, seed=3)
-    env.reset()
-    world = env.world
-    for _ in range(3):
-        env.step({"picker": torch.zeros(B, 4)})
-    world.stem_point[2] = world.tool_point[2, 0]  # world 2 reaches its target on the next step
-    before = {
-        "stem": world.stem_point.clone(),
-        "centre": world.obstacles.centre.clone(),
-        "episode": world.episode.clone(),
-        "q": world.q.clone(),
-    }
-    action = torch.full((B, 4), 0.0)
-    _, rewards, terms, _, infos = env.step({"picker": action})
-    assert terms["picker"].tolist() == [i == 2 for i in range(B)]
-    assert bool(infos["picker"]["episode"]["success"][2])
-    others = [i for i in range(B) if i != 2]
-    assert torch.equal(world.stem_point[others], before["stem"][others])
-    assert torch.equal(world.obstacles.centre[others], before["centre"][others])
-    assert torch.equal(world.episode[others], before["episode"][others])
-    assert torch.equal(world.q[others], before["q"][others])
-    assert env.steps[others].tolist() == [4] * (B - 1)
-    assert world.episode[2] == before["episode"][2] + 1 and env.steps[2] == 0
-    assert torch.equal(world.q[2], world.start_q)
-    assert not torch.equal(world.stem_point[2], before["stem"][2])
-
-
 def test_reaching_pays_k2_and_ends_the_episode():
     env = multipick.make_vec_env("pick", num_envs=2, seed=0, k2=7.5)
-    env.world.stem_point[0] = env.world.tool_point[0, 0]
+    env.world.stem_point[0, 0] = env.world.tool_point[0, 0]
     _, rewards, terms, truncs, infos = env.step({"picker": torch.zeros(2, 4)})
     assert infos["picker"]["reward_terms"]["goal"][0].item() == pytest.approx(7.5)
     assert terms["picker"].tolist() == [True, False] and not truncs["picker"].any()
@@ -260,7 +124,7 @@ def test_observation_layout_names_the_features():
         assert max(s.stop for s in layout.values()) == env.observation_dim
         world, o = env.world, obs["picker"]
         alive = env.steps > 0  # worlds that did not just reset
-        to_target = world.stem_point - world.tool_point[:, 0]
+        to_target = world.stem_point[:, 0] - world.tool_point[:, 0]
         assert torch.allclose(o[alive][:, layout["to_target"]], to_target[alive], atol=1e-5)
         assert torch.allclose(o[:, layout["joint_sin"]], torch.sin(world.q[:, 0]), atol=1e-6)
         if observations in ("default", "full"):

@@ -11,17 +11,29 @@ def _t(*values):
 
 
 # ---------------------------------------------------------------------- guidance
+def _not_yet(n=2):
+    return torch.zeros(1, n, dtype=torch.bool)
+
+
 def test_beating_the_best_distance_rewards_and_falling_behind_penalises():
-    reward, best, reached = terms.guidance(_t(0.15, 0.25), _t(0.2, 0.2), tol=0.01, k1=10.0, k2=7.0)
+    reward, best, reached = terms.guidance(_t(0.15, 0.25), _t(0.2, 0.2), _not_yet(), tol=0.01, k1=10.0, k2=7.0)
     assert reward.tolist()[0] == pytest.approx([0.5, -0.5])
     assert best.tolist()[0] == pytest.approx([0.15, 0.2])
     assert not reached.any()
 
 
 def test_reaching_within_tol_pays_k2():
-    reward, best, reached = terms.guidance(_t(0.009, 0.011), _t(0.02, 0.02), tol=0.01, k1=10.0, k2=7.0)
+    reward, best, reached = terms.guidance(_t(0.009, 0.011), _t(0.02, 0.02), _not_yet(), tol=0.01, k1=10.0, k2=7.0)
     assert reward.tolist()[0] == pytest.approx([7.0, 0.09])
     assert reached.tolist() == [[True, False]]
+
+
+def test_k2_is_paid_once_per_target_and_drifting_out_costs():
+    already = torch.tensor([[True, True]])
+    # Waiting in tolerance earns nothing more; drifting out pays k1 times the distance lost
+    reward, best, within = terms.guidance(_t(0.004, 0.012), _t(0.003, 0.003), already, tol=0.01, k1=10.0, k2=7.0)
+    assert reward.tolist()[0] == pytest.approx([0.0, -0.09])
+    assert within.tolist() == [[True, False]] and best.tolist()[0] == pytest.approx([0.003, 0.003])
 
 
 # ---------------------------------------------------------------------- obstacles

@@ -34,24 +34,25 @@ def test_world_i_of_a_run_is_reproducible_alone():
 def test_targets_are_reachable_inside_joint_limits():
     world = _world(num_envs=256)
     arm = world.arms[0]
-    q, valid = arm.inverse(world.stem_point)
+    assert world.stem_point.shape == (256, 1, 3) and world.goal_q.shape == (256, 1, 1, 4)
+    q, valid = arm.inverse(world.stem_point[:, 0])
     assert valid.all()
-    assert arm.within_limits(world.goal_q).all()
-    reached = arm.joint_positions(world.goal_q)[:, -1]
-    assert (reached - world.stem_point).norm(dim=-1).max() < 1e-4
+    assert arm.within_limits(world.goal_q[:, 0, 0]).all()
+    reached = arm.joint_positions(world.goal_q[:, 0, 0])[:, -1]
+    assert (reached - world.stem_point[:, 0]).norm(dim=-1).max() < 1e-4
 
 
 def test_obstacles_never_contain_the_target_nor_touch_the_start_pose():
     world = _world(num_envs=256, flexible=True)
     obstacles = world.obstacles
     gap = point_obb_signed_distance(
-        world.stem_point[:, None], obstacles.centre, obstacles.rotation, obstacles.half_extents
+        world.stem_point, obstacles.centre, obstacles.rotation, obstacles.half_extents
     )  # (B, K)
     assert (gap[obstacles.present] >= world.scene.target_clearance - 1e-5).all()
     # At the start pose (the state after reset) every capsule keeps its clearance
     assert (world.obstacle_gap[obstacles.present[:, None, None, :].expand_as(world.obstacle_gap)] >= world.scene.start_clearance - 1e-5).all()
     # ... and so does the inverse-kinematics pose at the target
-    capsules = world.arms[0].link_segments(world.goal_q)  # (B, L, 2, 3)
+    capsules = world.arms[0].link_segments(world.goal_q[:, 0, 0])  # (B, L, 2, 3)
     goal_gap, _ = capsule_obb_distance(
         capsules[:, :, None, 0], capsules[:, :, None, 1], world.link_radii[0][:, None],
         obstacles.centre[:, None], obstacles.rotation[:, None], obstacles.half_extents[:, None],
@@ -62,7 +63,7 @@ def test_obstacles_never_contain_the_target_nor_touch_the_start_pose():
 def test_obstacles_lie_near_the_tool_to_target_line():
     world = _world(num_envs=256)
     start = world.arms[0].joint_positions(world.start_q[0])[-1]
-    line = world.stem_point - start  # (B, 3)
+    line = world.stem_point[:, 0] - start  # (B, 3)
     offset = world.obstacles.centre - start  # (B, K, 3)
     along = (offset * line[:, None]).sum(-1) / line.norm(dim=-1, keepdim=True) ** 2
     perpendicular = (offset - along[..., None] * line[:, None]).norm(dim=-1)
@@ -98,21 +99,81 @@ def test_moves_are_limited_to_the_step_and_the_joint_limits():
 
 
 def test_arms_touching_each_other_is_a_rigid_contact_for_both():
-    from multipick import Arm
-    from multipick.world.config import SceneConfig
-    from multipick.world.world import World
-
-    # Two paper arms 0.8 m apart, facing each other: in the start pose the tools (radius 0.025) are
-    # at x = 0.315 and 0.8 − 0.315 = 0.485 on the same line, so the gap is 0.17 − 2 × 0.025 = 0.12 m.
-    arms = [Arm.paper(), Arm.paper(base_position=(0.8, 0.0, 0.0), base_yaw=math.pi)]
-    world = World(arms, SceneConfig(num_obstacles=0, min_obstacles=0), num_worlds=2, seed=0)
-    assert world.arm_gaps(world.link_capsules).flatten().tolist() == pytest.approx([0.12] * 4, abs=1e-5)
-    # World 0: both elbows open by 20°, which swings the tools into each other; world 1 holds still
-    step = torch.zeros(2, 2, 4)
-    step[0, :, 2] = -1.0
-    for _ in range(10):
-        world.move(step)
+    world = multipick.make_vec_env("dual", num_envs=2, seed=0, num_obstacles=0, min_obstacles=0).world
+    home = world.arm_gaps(world.link_capsules)
+    assert (home > 0.05).all()  # the home poses keep well apart
+    # World 0: the picker stretches out sideways over the collector's base, 0.35 m away; world 1 stays home
+    q = world.q.clone()
+    q[0, 0] = torch.tensor([-math.pi / 2, 0.0, 0.0, 0.0])
+    world.place_arms(torch.arange(2), q)
     gaps = world.arm_gaps(world.link_capsules)
-    assert (gaps[0] < 0).all() and gaps[1].tolist() == pytest.approx([0.12, 0.12], abs=1e-5)
+    assert (gaps[0] < 0).all() and torch.allclose(gaps[1], home[1])
     collided, _ = world.contacts()
     assert collided.tolist() == [[True, True], [False, False]]
+
+
+# ---------------------------------------------------------------------- dual: bunches, cells, the carried bunch
+def _dual(num_envs=128, **overrides):
+    return multipick.make_vec_env("dual", num_envs=num_envs, seed=3, **overrides).world
+
+
+def test_every_bunch_is_reachable_by_both_arms_whose_poses_keep_apart():
+    world = _dual()
+    scene = world.scene
+    picker, collector = world.arms
+    assert world.stem_point.shape == (128, 3, 3)
+    assert torch.allclose(world.hold_point, world.stem_point - torch.tensor([0.0, 0.0, scene.hold_drop]))
+    cut = picker.joint_positions(world.goal_q[:, :, 0])[..., -1, :]
+    hold = collector.joint_positions(world.goal_q[:, :, 1])[..., -1, :]
+    assert (cut - world.stem_point).norm(dim=-1).max() < 1e-4 and (hold - world.hold_point).norm(dim=-1).max() < 1e-4
+    assert picker.within_limits(world.goal_q[:, :, 0]).all() and collector.within_limits(world.goal_q[:, :, 1]).all()
+    capsules = torch.stack((picker.link_segments(world.goal_q[:, :, 0]), collector.link_segments(world.goal_q[:, :, 1])), 2)
+    gaps = world.arm_gaps(capsules.flatten(0, 1))
+    assert (gaps >= scene.arm_clearance - 1e-5).all()
+    spacing = (world.stem_point[:, :, None] - world.stem_point[:, None]).norm(dim=-1) + torch.eye(3) * 10
+    assert (spacing >= scene.bunch_spacing - 1e-5).all()
+
+
+def test_each_bunch_has_its_own_cell_which_the_collector_reaches():
+    world = _dual()
+    cells = world.bunch_cell
+    assert cells.min() >= 0 and cells.max() < world.scene.grid_rows * world.scene.grid_cols
+    assert all(len(set(row)) == 3 for row in cells.tolist())
+    assert len(set(cells[:, 0].tolist())) == 9  # every cell is used
+    reached = world.arms[1].joint_positions(world.cell_q)[:, -1]
+    assert (reached - world.cell_point).norm(dim=-1).max() < 1e-4
+    assert torch.allclose(world.cell_point[4, :2], torch.tensor(world.scene.box_centre))  # the middle cell
+
+
+def test_obstacles_keep_clear_of_stems_hold_points_and_cells():
+    world = _dual(flexible=True)
+    o = world.obstacles
+    targets = torch.cat((world.stem_point, world.hold_point, world.cell_point[world.bunch_cell]), dim=1)  # (B, 9, 3)
+    gap = point_obb_signed_distance(targets[:, :, None], o.centre[:, None], o.rotation[:, None], o.half_extents[:, None])
+    assert (gap[o.present[:, None].expand_as(gap)] >= world.scene.target_clearance - 1e-5).all()
+    assert o.present.sum(dim=1).float().mean() > 2.0
+
+
+def test_an_unreachable_cell_is_a_clear_error():
+    with pytest.raises(ValueError, match="grid cell .* out of the collector's reach"):
+        _dual(num_envs=2, box_centre=(1.5, -0.7))
+    with pytest.raises(ValueError, match="num_bunches=12 needs as many free cells"):
+        _dual(num_envs=2, num_bunches=12)
+    with pytest.raises(ValueError, match="grid_rows=0"):
+        _dual(num_envs=2, grid_rows=0)
+
+
+def test_the_carried_bunch_collides_only_while_carried():
+    world = _dual(num_envs=2, num_obstacles=1, min_obstacles=1)
+    o = world.obstacles
+    gripper = world.tool_point[:, 1]
+    o.centre[:, 0] = gripper + torch.tensor([0.0, -0.03, -0.075])  # a cane under the gripper, in the bunch
+    o.half_extents[:, 0] = torch.tensor([0.01, 0.01, 0.01])
+    o.rotation[:, 0] = torch.eye(3)
+    o.present[:, 0] = True
+    world.carrying[:] = torch.tensor([True, False])
+    world.place_arms(torch.arange(2), world.q.clone())
+    assert (world.obstacle_gap[:, 1] > 0).all()  # the arm itself keeps clear
+    collided, _ = world.contacts()
+    assert collided.tolist() == [[False, True], [False, False]]
+    assert world.bunch_gap[0, 0] < 0 and world.bunch_gap[1, 0] > 5

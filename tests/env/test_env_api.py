@@ -1,0 +1,178 @@
+"""Every task as a PettingZoo ParallelEnv and as the batched environment: the same contract."""
+
+import numpy as np
+import pytest
+import torch
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+import multipick
+from multipick.env.vec_env import REWARD_TERMS
+
+TASKS = ("pick", "dual", "collect")
+AGENTS = {"pick": ["picker"], "dual": ["picker", "collector"], "collect": ["collector"]}
+
+
+def _random_actions(env, rng):
+    return {agent: rng.uniform(-1, 1, env.action_space(agent).shape).astype(np.float32) for agent in env.agents}
+
+
+# ---------------------------------------------------------------------- PettingZoo
+@pytest.mark.parametrize("task", TASKS)
+def test_parallel_api_test_passes(task):
+    parallel_api_test(multipick.make_env(task, seed=0), num_cycles=300)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_pettingzoo_seed_test_passes(task):
+    parallel_seed_test(lambda: multipick.make_env(task, seed=0))
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_spaces_and_agents(task):
+    env = multipick.make_env(task, seed=0)
+    assert env.possible_agents == AGENTS[task]
+    for agent in env.possible_agents:
+        space = env.action_space(agent)
+        assert space.shape == (4,) and float(space.low.min()) == -1.0 and float(space.high.max()) == 1.0
+    obs, infos = env.reset(seed=3)
+    assert all(obs[agent].dtype == np.float32 for agent in env.possible_agents)
+    assert env.state().shape == env.state_space.shape
+
+
+def test_the_default_task_is_dual():
+    assert multipick.make_env(seed=0).possible_agents == ["picker", "collector"]
+    assert multipick.make_vec_env(num_envs=2).agents == ("picker", "collector")
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_observations_stay_inside_the_space_across_resets(task):
+    for observations in ("default", "minimal", "paper", "full"):
+        env = multipick.make_env(task, seed=1, observations=observations)
+        rng = np.random.default_rng(0)
+        obs, _ = env.reset(seed=1)
+        for step in range(250):
+            for agent in env.possible_agents:
+                assert env.observation_space(agent).contains(obs[agent]), (observations, agent, step)
+            assert env.state_space.contains(env.state())
+            if not env.agents:
+                obs, _ = env.reset()
+            else:
+                obs, *_ = env.step(_random_actions(env, rng))
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_multi_step_determinism_over_300_steps_with_resets(task):
+    envs = [multipick.make_env(task, seed=7) for _ in range(2)]
+    rngs = [np.random.default_rng(5) for _ in range(2)]
+    first = [env.reset(seed=7)[0] for env in envs]
+    for agent in envs[0].possible_agents:
+        assert np.array_equal(first[0][agent], first[1][agent])
+    for _ in range(300):
+        outputs = []
+        for env, rng in zip(envs, rngs):
+            if not env.agents:
+                outputs.append((env.reset()[0],))
+            else:
+                outputs.append(env.step(_random_actions(env, rng)))
+        a, b = outputs
+        assert len(a) == len(b)
+        for agent in envs[0].possible_agents:
+            assert np.array_equal(a[0][agent], b[0][agent])
+        if len(a) > 1:
+            assert a[1] == b[1] and a[2] == b[2] and a[3] == b[3] and a[4] == b[4]
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_reward_terms_sum_to_the_reward_and_episode_sums_match(task):
+    env = multipick.make_env(task, seed=2)
+    rng = np.random.default_rng(2)
+    env.reset(seed=2)
+    agents = env.possible_agents
+    sums = {agent: dict.fromkeys(REWARD_TERMS, 0.0) for agent in agents}
+    path = dict.fromkeys(agents, 0.0)
+    steps = 0
+    while env.agents:
+        tool = env.world.tool_point[0].clone()
+        _, rewards, _, _, infos = env.step(_random_actions(env, rng))
+        for i, agent in enumerate(agents):
+            path[agent] += (env.world.tool_point[0, i] - tool[i]).norm().item()
+            parts = infos[agent]["reward_terms"]
+            assert set(parts) == set(REWARD_TERMS)
+            assert sum(parts.values()) == pytest.approx(rewards[agent], abs=1e-5)
+            for name in REWARD_TERMS:
+                sums[agent][name] += parts[name]
+        steps += 1
+    for agent in agents:
+        episode = infos[agent]["episode"]
+        assert episode["steps"] == steps
+        assert episode["path_length"] == pytest.approx(path[agent], rel=1e-4)
+        for name in REWARD_TERMS:
+            assert episode[name] == pytest.approx(sums[agent][name], abs=1e-4)
+        assert {"success", "collided", "steps", "path_length", "bunches_cut", "bunches_placed"} <= set(episode)
+
+
+# ---------------------------------------------------------------------- batched
+@pytest.mark.parametrize("task", TASKS)
+def test_batched_worlds_equal_single_world_environments(task):
+    B, seed, steps = 4, 11, 150
+    vec = multipick.make_vec_env(task, num_envs=B, seed=seed)
+    singles = [multipick.make_env(task, seed=seed + i) for i in range(B)]
+    agents = list(vec.agents)
+    obs, _ = vec.reset(seed=seed)
+    single_obs = [env.reset(seed=seed + i)[0] for i, env in enumerate(singles)]
+    for i in range(B):
+        for agent in agents:
+            assert np.allclose(obs[agent][i].numpy(), single_obs[i][agent], atol=1e-5)
+    generator = torch.Generator().manual_seed(0)
+    finished = 0
+    for _ in range(steps):
+        actions = {agent: torch.rand(B, 4, generator=generator) * 2 - 1 for agent in agents}
+        obs, rewards, terms, truncs, infos = vec.step(actions)
+        for i, env in enumerate(singles):
+            s_obs, s_rew, s_term, s_trunc, s_info = env.step({agent: actions[agent][i].numpy() for agent in agents})
+            for agent in agents:
+                assert rewards[agent][i].item() == pytest.approx(s_rew[agent], abs=1e-5)
+                assert bool(terms[agent][i]) == s_term[agent] and bool(truncs[agent][i]) == s_trunc[agent]
+                for name in REWARD_TERMS:
+                    assert infos[agent]["reward_terms"][name][i].item() == pytest.approx(
+                        s_info[agent]["reward_terms"][name], abs=1e-5
+                    )
+            if not env.agents:  # the batched world has reset itself in place: so does the single one
+                finished += 1
+                s_obs, _ = env.reset()
+            for agent in agents:
+                assert np.allclose(obs[agent][i].numpy(), s_obs[agent], atol=1e-4)
+    assert finished > 0  # the comparison crossed at least one reset
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_partial_reset_touches_only_the_finished_worlds(task):
+    B = 6
+    env = multipick.make_vec_env(task, num_envs=B, seed=3, max_steps=50)
+    env.reset()
+    world = env.world
+    zeros = {agent: torch.zeros(B, 4) for agent in env.agents}
+    for _ in range(3):
+        env.step(zeros)
+    env.steps[2] = env.config.max_steps - 1  # world 2 runs out of time on the next step
+    before = {
+        "stem": world.stem_point.clone(),
+        "centre": world.obstacles.centre.clone(),
+        "episode": world.episode.clone(),
+        "q": world.q.clone(),
+        "carrying": world.carrying.clone(),
+    }
+    _, _, terms, truncs, infos = env.step(zeros)
+    agent = env.agents[0]
+    assert truncs[agent].tolist() == [i == 2 for i in range(B)] and not terms[agent].any()
+    assert infos[agent]["episode"]["done"].tolist() == [i == 2 for i in range(B)]
+    others = [i for i in range(B) if i != 2]
+    assert torch.equal(world.stem_point[others], before["stem"][others])
+    assert torch.equal(world.obstacles.centre[others], before["centre"][others])
+    assert torch.equal(world.episode[others], before["episode"][others])
+    assert torch.equal(world.q[others], before["q"][others])
+    assert torch.equal(world.carrying[others], before["carrying"][others])
+    assert env.steps[others].tolist() == [4] * (B - 1)
+    assert world.episode[2] == before["episode"][2] + 1 and env.steps[2] == 0
+    assert torch.equal(world.q[2], world.episode_start_q[2])
+    assert not torch.equal(world.stem_point[2], before["stem"][2])
