@@ -17,7 +17,7 @@ DEFAULT_WORLDS = (1, 64, 1024, 4096)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The command's options."""
-    parser.add_argument("--task", default="pick", help="task to step (default: pick)")
+    parser.add_argument("--task", default="dual,pick", help="comma-separated tasks to step (default: dual,pick)")
     parser.add_argument(
         "--worlds", default=",".join(map(str, DEFAULT_WORLDS)), help="comma-separated batch sizes (default: 1,64,1024,4096)"
     )
@@ -43,27 +43,35 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--seconds={args.seconds} must be > 0")
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads={args.threads} must be >= 1")
-    # Check the task, device and obstacle count here, before any worker process starts
-    multipick.make_vec_env(args.task, num_envs=1, device=args.device, num_obstacles=args.obstacles)
+    tasks = [t.strip() for t in args.task.split(",") if t.strip()]
+    if not tasks:
+        raise ValueError(f"--task={args.task!r} must name at least one task")
+    # Check the tasks, device and obstacle count here, before any worker process starts
+    for task in tasks:
+        multipick.make_vec_env(task, num_envs=1, device=args.device, num_obstacles=args.obstacles)
     # Each configuration runs in a fresh process, as a training run would: compiled kernels and
     # memory of one measurement do not weigh on the next.
     context = multiprocessing.get_context("spawn")
+    rows = []
     with context.Pool(1, maxtasksperchild=1) as pool:
-        rows = [pool.apply(measure_single, (args.task, args.obstacles, args.seconds, args.threads))]
-        for count in worlds:
-            job = (args.task, count, args.obstacles, args.seconds, args.device, not args.eager, args.threads)
-            rows.append(pool.apply(measure_batched, job))
-    single = rows[0]["agent_steps_per_s"]
-    for row in rows:
-        row["speedup_vs_single"] = row["agent_steps_per_s"] / single
-    print(f"{'mode':<12}{'worlds':>8}{'agents':>8}{'env-steps/s':>14}{'agent-steps/s':>15}{'x single':>10}")
+        for task in tasks:
+            single = pool.apply(measure_single, (task, args.obstacles, args.seconds, args.threads))
+            batched = [
+                pool.apply(measure_batched, (task, count, args.obstacles, args.seconds, args.device, not args.eager, args.threads))
+                for count in worlds
+            ]
+            for row in [single, *batched]:
+                row["task"] = task
+                row["speedup_vs_single"] = row["agent_steps_per_s"] / single["agent_steps_per_s"]
+                rows.append(row)
+    print(f"{'task':<9}{'mode':<12}{'worlds':>8}{'agents':>8}{'env-steps/s':>14}{'agent-steps/s':>15}{'x single':>10}")
     for row in rows:
         print(
-            f"{row['mode']:<12}{row['worlds']:>8}{row['agents']:>8}{row['env_steps_per_s']:>14,.0f}"
+            f"{row['task']:<9}{row['mode']:<12}{row['worlds']:>8}{row['agents']:>8}{row['env_steps_per_s']:>14,.0f}"
             f"{row['agent_steps_per_s']:>15,.0f}{row['speedup_vs_single']:>10.1f}"
         )
     result = {
-        "task": args.task,
+        "tasks": tasks,
         "obstacles": args.obstacles,
         "device": args.device,
         "threads": args.threads if args.threads is not None else torch.get_num_threads(),

@@ -1,86 +1,113 @@
-"""``multipick play``: run a few episodes and print each one's outcome and reward breakdown."""
+"""``multipick play``: run episodes and print each one's outcome and reward breakdown.
+
+Episode ``i`` is the first episode of world ``i`` of a batch seeded ``--seed``, which is exactly
+the first episode of ``multipick.make_env(task, seed=seed + i)``; all episodes run side by side.
+"""
 
 from __future__ import annotations
 
 import argparse
 
-import numpy as np
+import torch
 
 import multipick
 from multipick.env.vec_env import REWARD_TERMS
+from multipick.planners.scripted import ScriptedController
+
+# Rows printed per agent before the summary (the summary covers every episode).
+SHOWN_EPISODES = 20
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The command's options."""
-    parser.add_argument("--task", default="pick", help="task to play (default: pick)")
+    parser.add_argument("--task", default="dual", help="task to play (default: dual)")
     policy = parser.add_mutually_exclusive_group()
     policy.add_argument("--random", action="store_true", help="act uniformly at random")
     policy.add_argument(
-        "--scripted", action="store_true", help="move straight in joint space to the inverse-kinematics pose (ignores obstacles)"
+        "--scripted",
+        action="store_true",
+        help="inverse kinematics and straight moves, the arms taking turns (ignores obstacles)",
     )
     parser.add_argument("--episodes", type=int, default=5, help="number of episodes (default: 5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenes and of the random actions (default: 0)")
     parser.add_argument(
         "--set", action="append", default=[], metavar="FIELD=VALUE", help="override a task field, e.g. --set num_obstacles=4"
     )
-    parser.add_argument("--svg", metavar="PATH", help="write a side view of the last episode as an SVG picture")
+    parser.add_argument(
+        "--svg", metavar="PATH", help="write a picture of episode 0's end as SVG (from the side; from above with two arms)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    """Plays the episodes and prints one line per episode and agent."""
+    """Plays the episodes and prints one line per episode and agent, then a summary."""
     if not (args.random or args.scripted):
         raise ValueError("play needs a policy: pass --random or --scripted")
     if args.episodes < 1:
         raise ValueError(f"--episodes={args.episodes} must be >= 1")
-    env = multipick.make_env(args.task, seed=args.seed, **parse_overrides(args.set))
-    rng = np.random.default_rng(args.seed)
-    header = f"{'episode':>7} {'agent':<10}{'outcome':<11}{'steps':>6}{'path m':>8}" + "".join(f"{t:>10}" for t in REWARD_TERMS)
-    print(header + f"{'total':>10}")
-    outcomes = []
-    for episode in range(args.episodes):
-        env.reset(seed=args.seed) if episode == 0 else env.reset()
-        infos: dict = {}
-        start_points = env.world.joint_points[0].clone()
-        trail = [env.world.tool_point[0].clone()]
-        while env.agents:
-            if args.scripted:
-                actions = scripted_actions(env)
-            else:
-                actions = {a: rng.uniform(-1, 1, env.action_space(a).shape).astype(np.float32) for a in env.agents}
-            _, _, _, _, infos = env.step(actions)
+    B = args.episodes
+    env = multipick.make_vec_env(args.task, num_envs=B, seed=args.seed, **parse_overrides(args.set))
+    env.autoreset = False  # each world plays one episode; finished worlds then stand still
+    controller = ScriptedController(env) if args.scripted else None
+    generator = torch.Generator().manual_seed(args.seed)
+    start_points = env.world.joint_points[0].clone()
+    trail = [env.world.tool_point[0].clone()]
+    finished = torch.zeros(B, dtype=torch.bool)
+    stats: dict[str, dict[str, torch.Tensor]] = {}
+    while not bool(finished.all()):
+        if controller is not None:
+            actions = controller.actions()
+        else:
+            actions = {agent: torch.rand(B, env.action_dim, generator=generator) * 2 - 1 for agent in env.agents}
+        actions = {agent: torch.where(finished.unsqueeze(-1), 0.0, action) for agent, action in actions.items()}
+        _, _, _, _, infos = env.step(actions)
+        if not bool(finished[0]):
             trail.append(env.world.tool_point[0].clone())
-        for agent, info in infos.items():
-            stats = info["episode"]
-            outcome = "success" if stats["success"] else ("collision" if stats["collided"] else "timeout")
-            outcomes.append((outcome, stats["steps"]))
-            values = [stats[t] for t in REWARD_TERMS]
+        episode_info = infos[env.agents[0]].get("episode")
+        if episode_info is None:
+            continue
+        ending = episode_info["done"] & ~finished
+        for agent in env.agents:
+            info = infos[agent]["episode"]
+            table = stats.setdefault(agent, {key: torch.zeros(B, dtype=torch.float64) for key in info if key != "done"})
+            for key, value in info.items():
+                if key != "done":
+                    table[key] = torch.where(ending, value.to(torch.float64), table[key])
+        finished |= ending
+
+    # Table: one row per shown episode and agent, then the summary over all episodes
+    header = f"{'episode':>7} {'agent':<10}{'outcome':<11}{'steps':>6}{'placed':>7}{'path m':>8}"
+    print(header + "".join(f"{t:>10}" for t in REWARD_TERMS) + f"{'total':>10}")
+    outcome = ["success" if s else ("collision" if c else "timeout")
+               for s, c in zip(stats[env.agents[0]]["success"].tolist(), stats[env.agents[0]]["collided"].tolist())]  # fmt: skip
+    for i in range(min(B, SHOWN_EPISODES)):
+        for agent in env.agents:
+            row = stats[agent]
+            values = [row[t][i].item() for t in REWARD_TERMS]
             print(
-                f"{episode:>7} {agent:<10}{outcome:<11}{stats['steps']:>6}{stats['path_length']:>8.3f}"
-                + "".join(f"{v:>10.3f}" for v in values)
-                + f"{sum(values):>10.3f}"
+                f"{i:>7} {agent:<10}{outcome[i]:<11}{int(row['steps'][i]):>6}{int(row['bunches_placed'][i]):>7}"
+                f"{row['path_length'][i].item():>8.3f}" + "".join(f"{v:>10.3f}" for v in values) + f"{sum(values):>10.3f}"
             )
-    count = len(outcomes)
-    share = {name: sum(o == name for o, _ in outcomes) / count for name in ("success", "collision", "timeout")}
+    if B > SHOWN_EPISODES:
+        print(f"(rows of the first {SHOWN_EPISODES} of {B} episodes)")
+    share = {name: outcome.count(name) / B for name in ("success", "collision", "timeout")}
+    first = stats[env.agents[0]]
     print(
-        f"{count} agent-episodes: success {share['success']:.1%}, collision {share['collision']:.1%}, "
-        f"timeout {share['timeout']:.1%}, mean steps {sum(s for _, s in outcomes) / count:.1f}"
+        f"{B} episodes of {args.task}: success {share['success']:.1%}, collision {share['collision']:.1%}, "
+        f"timeout {share['timeout']:.1%}, mean steps {first['steps'].mean().item():.1f}, "
+        f"bunches placed {first['bunches_placed'].mean().item():.2f} of {env.world.num_bunches}"
+        if env.world.collector is not None
+        else f"{B} episodes of {args.task}: success {share['success']:.1%}, collision {share['collision']:.1%}, "
+        f"timeout {share['timeout']:.1%}, mean steps {first['steps'].mean().item():.1f}"
     )
     if args.svg:
         from runners.picture import side_view_svg, write_svg
 
         policy = "scripted" if args.scripted else "random"
-        title = f"{args.task}: {policy} policy, episode {args.episodes - 1}, {outcome} after {stats['steps']} steps"
-        write_svg(args.svg, side_view_svg(env.world, 0, start_points, trail, title))
+        title = f"{args.task}: {policy} policy, episode 0, {outcome[0]} after {int(first['steps'][0])} steps"
+        from_above = env.world.num_arms > 1  # two arms side by side read best from above
+        write_svg(args.svg, side_view_svg(env.world, 0, start_points, trail, title, from_above=from_above))
         print(f"wrote {args.svg}")
     return 0
-
-
-def scripted_actions(env) -> dict[str, np.ndarray]:
-    """Joint-space steps straight toward the inverse-kinematics pose of the stem (no obstacle avoidance)."""
-    world = env.world
-    step = world.action_step
-    action = ((world.goal_q[0] - world.q[0, 0]) / step).clamp(-1.0, 1.0)
-    return {agent: action.numpy().astype(np.float32) for agent in env.agents}
 
 
 def parse_overrides(items: list[str]) -> dict:

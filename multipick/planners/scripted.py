@@ -57,6 +57,9 @@ class ScriptedController:
         world, task = self.world, self.task
         B, N, tol = world.num_worlds, world.num_bunches, self.env.config.rewards.tol
         rows = torch.arange(B, device=world.device)
+        fresh = self.env.steps == 0  # worlds starting an episode forget the last one's carry legs
+        self.lowered &= ~fresh
+        self.via &= ~fresh
         working = (task.bunches_cut < N).unsqueeze(-1)
         next_bunch = task.bunches_cut.clamp_max(N - 1)
         carrying = world.carrying.unsqueeze(-1)

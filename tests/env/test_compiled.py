@@ -7,17 +7,18 @@ import multipick
 
 def test_compiled_step_matches_eager_step():
     B = 32
-    eager = multipick.make_vec_env("pick", num_envs=B, seed=5)
-    fused = multipick.make_vec_env("pick", num_envs=B, seed=5, compile=True)
+    eager = multipick.make_vec_env("dual", num_envs=B, seed=5)
+    fused = multipick.make_vec_env("dual", num_envs=B, seed=5, compile=True)
     generator = torch.Generator().manual_seed(1)
     resets = 0
     for _ in range(40):
-        action = {"picker": torch.rand(B, 4, generator=generator) * 2 - 1}
+        action = {agent: torch.rand(B, 4, generator=generator) * 2 - 1 for agent in eager.agents}
         a = eager.step(action)
         b = fused.step(action)
-        assert torch.allclose(a[0]["picker"], b[0]["picker"], atol=1e-4)
-        assert torch.allclose(a[1]["picker"], b[1]["picker"], atol=1e-4)
-        assert torch.equal(a[2]["picker"], b[2]["picker"]) and torch.equal(a[3]["picker"], b[3]["picker"])
+        for agent in eager.agents:
+            assert torch.allclose(a[0][agent], b[0][agent], atol=1e-4)
+            assert torch.allclose(a[1][agent], b[1][agent], atol=1e-4)
+            assert torch.equal(a[2][agent], b[2][agent]) and torch.equal(a[3][agent], b[3][agent])
         resets += int(a[2]["picker"].sum() + a[3]["picker"].sum())
     assert resets > 0  # compiled resets were exercised too
     assert torch.allclose(eager.world.stem_point, fused.world.stem_point, atol=1e-5)

@@ -10,14 +10,15 @@ pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a C
 
 def test_cuda_step_matches_cpu_step():
     B = 64
-    cpu = multipick.make_vec_env("pick", num_envs=B, seed=9)
-    gpu = multipick.make_vec_env("pick", num_envs=B, seed=9, device="cuda")
+    cpu = multipick.make_vec_env("dual", num_envs=B, seed=9)
+    gpu = multipick.make_vec_env("dual", num_envs=B, seed=9, device="cuda")
     assert torch.allclose(cpu.world.stem_point, gpu.world.stem_point.cpu(), atol=1e-5)
     generator = torch.Generator().manual_seed(0)
     for _ in range(30):
-        action = torch.rand(B, 4, generator=generator) * 2 - 1
-        a = cpu.step({"picker": action})
-        b = gpu.step({"picker": action.cuda()})
-        assert b[0]["picker"].device.type == "cuda"
-        assert torch.allclose(a[1]["picker"], b[1]["picker"].cpu(), atol=1e-4)
-        assert torch.equal(a[2]["picker"], b[2]["picker"].cpu())
+        action = {agent: torch.rand(B, 4, generator=generator) * 2 - 1 for agent in cpu.agents}
+        a = cpu.step(action)
+        b = gpu.step({agent: value.cuda() for agent, value in action.items()})
+        for agent in cpu.agents:
+            assert b[0][agent].device.type == "cuda"
+            assert torch.allclose(a[1][agent], b[1][agent].cpu(), atol=1e-4)
+            assert torch.equal(a[2][agent], b[2][agent].cpu())

@@ -26,6 +26,7 @@ def test_help_lists_the_commands(capsys):
         (["bench", "--seconds", "0"], "--seconds=0"),
         (["bench", "--obstacles", "-1"], "num_obstacles=-1"),
         (["bench", "--device", "abacus"], "device='abacus'"),
+        (["bench", "--task", "pick,harvest"], "unknown task 'harvest'"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_status_2(capsys, argv, message):
@@ -39,7 +40,9 @@ def test_play_prints_one_row_per_episode_and_draws_a_picture(capsys, tmp_path):
     assert main(["play", "--scripted", "--episodes", "2", "--seed", "36", "--svg", str(picture)]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[0].split()[:3] == ["episode", "agent", "outcome"]
-    assert len([line for line in lines if "picker" in line]) == 2
+    assert len([line for line in lines if " picker " in line]) == 2
+    assert len([line for line in lines if " collector " in line]) == 2
+    assert lines[-2].startswith("2 episodes of dual: success")
     assert picture.read_text().startswith("<svg")
 
 
@@ -47,5 +50,8 @@ def test_bench_writes_json(tmp_path, capsys):
     report = tmp_path / "bench.json"
     assert main(["bench", "--worlds", "2", "--seconds", "0.2", "--eager", "--json", str(report)]) == 0
     rows = json.loads(report.read_text())["rows"]
-    assert [row["mode"] for row in rows] == ["pettingzoo", "batched"]
+    assert [(row["task"], row["mode"]) for row in rows] == [
+        ("dual", "pettingzoo"), ("dual", "batched"), ("pick", "pettingzoo"), ("pick", "batched")
+    ]
+    assert [row["agents"] for row in rows] == [2, 2, 1, 1]
     assert all(row["agent_steps_per_s"] > 0 for row in rows)
