@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         "rows": rows,
     }
     if args.json:
-        _write_json(args.json, result)
+        write_json(args.json, result)
     return 0
 
 
@@ -138,7 +138,7 @@ def measure_single(task: str, obstacles: int, seconds: float, threads: int | Non
     return {"mode": "pettingzoo", "worlds": 1, "agents": agents, "env_steps_per_s": rate, "agent_steps_per_s": rate * agents}
 
 
-def _write_json(path: str, result: dict) -> None:
+def write_json(path: str, result: dict) -> None:
     """Writes JSON atomically (a temporary file renamed over the target)."""
     from pathlib import Path
 

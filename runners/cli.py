@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from runners import bench, play
+from runners import bench, library, play
 
 COMMANDS = {
     "play": (play, "run episodes and print their outcome and reward breakdown"),
     "bench": (bench, "measure env-steps/s of the batched world and the PettingZoo loop"),
+    "library": (library, "plan the collection path library once and measure the planning time it saves"),
 }
 
 

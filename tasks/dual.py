@@ -18,7 +18,7 @@ from multipick.world.config import SceneConfig
 
 def _dual_scene() -> SceneConfig:
     return SceneConfig(
-        num_bunches=3, target_candidates=8, target_azimuth_deg=40.0, target_radius=(0.3, 0.55),
+        num_bunches=3, target_candidates=6, target_azimuth_deg=40.0, target_radius=(0.3, 0.55),
         target_elevation_deg=(-15.0, 35.0),
     )
 

@@ -107,7 +107,7 @@ class Task:
             columns.append(target)
         return torch.stack(columns, dim=1)
 
-    def phase(self, world: World, within: torch.Tensor | None = None) -> torch.Tensor:
+    def phase(self, world: World, targets: torch.Tensor | None = None) -> torch.Tensor:
         """Each agent's phase index (see ``observations.PHASES``), ``(B, A)``.
 
         ``reach`` while going to a target, ``hold`` while waiting in tolerance of a stem or hold
@@ -115,10 +115,10 @@ class Task:
         agent has nothing left to do but go home.
 
         Args:
-            within: Whether each agent is within ``tol`` of its target, ``(B, A)``; computed when None.
+            targets: Each agent's current target, ``(B, A, 3)``; computed when None.
         """
-        if within is None:
-            within = (self.targets(world) - world.tool_point).norm(dim=-1) <= self.config.rewards.tol
+        targets = self.targets(world) if targets is None else targets
+        within = (targets - world.tool_point).norm(dim=-1) <= self.config.rewards.tol
         left = self.bunches_cut < world.num_bunches
         phases = []
         for a, role in enumerate(self.roles):

@@ -63,6 +63,7 @@ class VecEnv:
         self.episode_terms = torch.zeros(B, A, len(REWARD_TERMS), device=dev)
         self.path_length = torch.zeros(B, A, device=dev)
         self.task.reset_idx(self.world, torch.arange(B, device=dev))
+        self.targets = self.task.targets(self.world)  # (B, A, 3) each agent's current target
         self._restart_targets(torch.ones(B, A, dtype=torch.bool, device=dev))
 
     # ------------------------------------------------------------------ spaces
@@ -106,11 +107,12 @@ class VecEnv:
         self.path_length[env_ids] = 0.0
         changed = torch.zeros(self.num_envs, len(self.agents), dtype=torch.bool, device=self.device)
         changed[env_ids] = True
+        self.targets = self.task.targets(self.world)
         self._restart_targets(changed)
 
     def _restart_targets(self, changed: torch.Tensor) -> None:
         """Restarts ``D_min`` and ``D_s0`` of agents whose target changed, ``changed`` ``(B, A)``."""
-        distance = (self.task.targets(self.world) - self.world.tool_point).norm(dim=-1)
+        distance = (self.targets - self.world.tool_point).norm(dim=-1)
         self.best_distance = torch.where(changed, distance, self.best_distance)
         self.start_distance = torch.where(changed, distance, self.start_distance)
         self.target_reached = self.target_reached & ~changed
@@ -137,7 +139,7 @@ class VecEnv:
         self.steps += 1
         self.path_length += (world.tool_point - tool_before).norm(dim=-1)
 
-        # Reward terms
+        # Reward terms (targets read afresh: the world may have been edited since the last step)
         targets = self.task.targets(world)
         goal, obstacle, time, self.best_distance, within = self._motion_terms(
             self.config.rewards,
@@ -173,7 +175,8 @@ class VecEnv:
         episode = None
         if bool(done.any()):
             episode = self._episode_stats(done, success, crashed)
-        self._restart_targets((self.task.targets(world) != targets).any(dim=-1))
+        self.targets = self.task.targets(world)
+        self._restart_targets((self.targets != targets).any(dim=-1))
         if self.autoreset and episode is not None:
             self._reset_idx(done.nonzero(as_tuple=True)[0])
 
@@ -185,16 +188,16 @@ class VecEnv:
 
     # ------------------------------------------------------------------ outputs
     def _observations(self) -> dict[str, torch.Tensor]:
-        targets = self.task.targets(self.world)
-        phase = self.task.phase(self.world)
+        targets = self.targets
+        phase = self.task.phase(self.world, targets)
         progress = self.task.progress(self.world)
         obs = self.observer.agent_observations(targets, self.best_distance, phase, progress, self.steps, self.last_action)
         return {agent: obs[:, i] for i, agent in enumerate(self.agents)}
 
     def critic_state(self) -> torch.Tensor:
         """The global state ``(B, Dc)`` for a centralised critic."""
-        targets = self.task.targets(self.world)
-        phase, progress = self.task.phase(self.world), self.task.progress(self.world)
+        targets = self.targets
+        phase, progress = self.task.phase(self.world, targets), self.task.progress(self.world)
         return self.observer.critic_state(targets, self.best_distance, phase, progress, self.steps)
 
     def _episode_stats(self, done: torch.Tensor, success: torch.Tensor, collided: torch.Tensor) -> dict:

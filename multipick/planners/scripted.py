@@ -90,19 +90,11 @@ class ScriptedController:
         whose straight path keeps the arm and the bunch clear of the deck, the box and the picker;
         when no such path exists it goes through a pose ``lift`` above the cell, chosen the same way.
         """
-        world, task, tol = self.world, self.task, self.env.config.rewards.tol
-        rows = torch.arange(world.num_worlds, device=world.device)
-        tool, q_now = world.tool_point[:, a], world.q[:, a]
-        scene = world.scene
-        below = world.hold_point[rows, task.carried_bunch] - self.retreat
-        lowest = scene.ground_z + scene.bunch_length + scene.bunch_radius + 0.02
-        below = torch.cat((below[:, :2], below[:, 2:].clamp_min(lowest)), dim=-1)
-        step = (below - tool) * (self.speed / (below - tool).norm(dim=-1, keepdim=True).clamp_min(1e-9)).clamp_max(1.0)
-        q, reachable = world.arms[a].inverse(tool + step, reference=q_now, approach_samples=self.approach_samples)
-        lowering = torch.where(reachable.unsqueeze(-1), q, q_now)
+        world = self.world
+        q_now = world.q[:, a]
+        lowering, at_bottom = lowering_pose(self.env, self.retreat, self.speed, self.approach_samples)
         was_lowered = self.lowered
-        # Lowered once below, or as far as the arm reaches
-        self.lowered = world.carrying & (self.lowered | ((tool - below).norm(dim=-1) <= tol) | ~reachable)
+        self.lowered = world.carrying & (self.lowered | at_bottom)
         start = (self.lowered & ~was_lowered).nonzero(as_tuple=True)[0]
         if start.numel():
             direct, clear = self._clear_pose(a, start, cell[start])
@@ -126,6 +118,26 @@ class ScriptedController:
         return clear_pose(
             world, a, world.q[worlds, a], point, other_capsules, carrying=True, approach_samples=self.path_approach_samples
         )
+
+
+def lowering_pose(env: VecEnv, retreat: torch.Tensor, speed: float, approach_samples: int):
+    """The collector's next pose lowering its bunch, ``(B, n)``, and whether it is at the bottom, ``(B,)``.
+
+    A straight tool-point line down by ``retreat`` (a ``(3,)`` offset) from the carried bunch's
+    hold point, no lower than keeps the bunch off the deck; "at the bottom" also where the arm
+    reaches no lower.
+    """
+    world, task, tol = env.world, env.task, env.config.rewards.tol
+    a, scene = world.collector, world.scene
+    rows = torch.arange(world.num_worlds, device=world.device)
+    tool, q_now = world.tool_point[:, a], world.q[:, a]
+    below = world.hold_point[rows, task.carried_bunch] - retreat
+    lowest = scene.ground_z + scene.bunch_length + scene.bunch_radius + 0.02
+    below = torch.cat((below[:, :2], below[:, 2:].clamp_min(lowest)), dim=-1)
+    step = (below - tool) * (speed / (below - tool).norm(dim=-1, keepdim=True).clamp_min(1e-9)).clamp_max(1.0)
+    q, reachable = world.arms[a].inverse(tool + step, reference=q_now, approach_samples=approach_samples)
+    at_bottom = ((tool - below).norm(dim=-1) <= tol) | ~reachable
+    return torch.where(reachable.unsqueeze(-1), q, q_now), at_bottom
 
 
 def straight_step(offset: torch.Tensor, action_step: float) -> torch.Tensor:

@@ -295,7 +295,8 @@ class Arm:
 
         Args:
             point: Tool point targets in the world frame, ``(..., 3)``.
-            approach_samples: Number of approach angles ``P``.
+            approach_samples: Number of approach angles ``P``: spread over the circle, or with
+                ``approach_elevation``, over its range (half from the front, half from behind).
             approach_elevation: As in :meth:`inverse`.
 
         Returns:
@@ -314,7 +315,12 @@ class Arm:
         lead = local.shape[:-1]
 
         # Candidates: approach angle × elbow branch × heading
-        phi = torch.linspace(-math.pi, math.pi, approach_samples + 1, device=point.device)[:-1]
+        if approach_elevation is None:
+            phi = torch.linspace(-math.pi, math.pi, approach_samples + 1, device=point.device)[:-1]
+        else:
+            # Elevations spread over the range, each approached from the front and from behind
+            elevation = torch.linspace(*approach_elevation, max(approach_samples // 2, 2), device=point.device)
+            phi = torch.cat((sign * elevation, math.pi - sign * elevation))
         heading = torch.atan2(local[..., 1], local[..., 0])  # (...)
         planar_r = torch.hypot(local[..., 0], local[..., 1])
         theta1 = torch.stack((heading, _wrap(heading + math.pi)), dim=-1)  # (..., 2)
@@ -337,11 +343,6 @@ class Arm:
         reachable = reachable.unsqueeze(-1).expand(*reachable.shape, 2).reshape(*lead, -1)
 
         valid = reachable & self.within_limits(candidates)
-        if approach_elevation is not None:
-            # The last link's elevation is the approach angle's vertical part (whatever the heading)
-            lift = (torch.sin(phi) * sign)[None, :, None].expand(2, -1, 2).reshape(-1)  # (2·P·2,)
-            low, high = approach_elevation
-            valid = valid & (lift >= math.sin(low)) & (lift <= math.sin(high))
         return candidates, valid
 
     # ------------------------------------------------------------------ internals

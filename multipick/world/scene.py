@@ -26,8 +26,10 @@ from multipick.world.random import uniform
 # take consecutive blocks inside their range).
 _DRAWS = {"target": 0, "count": 1 << 20, "cells": (1 << 20) + 1, "obstacles": 1 << 21}
 _TARGET_ROUNDS = 8
-# Approach angles inverse kinematics tries per target candidate while sampling.
+# Approach angles inverse kinematics tries per target candidate while sampling: around the full
+# circle for one arm, inside each arm's approach range for two.
 TARGET_APPROACH_SAMPLES = 16
+RANGED_APPROACH_SAMPLES = 8
 # Where empty obstacle slots are parked: far below the deck, never near an arm.
 PARKED_CENTRE = (0.0, 0.0, -100.0)
 PARKED_HALF_EXTENT = 1e-3
@@ -60,9 +62,10 @@ def sample_bunches(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``num_bunches`` bunches per world that every arm reaches inside its joint limits.
 
-    Bunches are drawn one after the other; each round draws ``target_candidates`` stems per world
-    (see :func:`bunch_round`) and worlds left without a valid candidate draw another round, up to
-    ``_TARGET_ROUNDS``.
+    Each round draws ``target_candidates`` stems for every bunch still missing (see
+    :func:`bunch_round`); worlds left with a missing bunch draw another round, up to
+    ``_TARGET_ROUNDS``. Only the first round runs on every world (through ``draw_round``, which may
+    be compiled for the batch's shape); later rounds run on the few worlds still missing a bunch.
 
     Args:
         arms: The arms, one per agent.
@@ -81,27 +84,27 @@ def sample_bunches(
     n, N, A, count = keys.shape[0], config.num_bunches, len(arms), config.target_candidates
     device = keys.device
     stems = torch.zeros(n, N, 3, device=device)
-    goal_q = torch.zeros(n, N, A, arms[0].n_joints, device=device)
-    for bunch in range(N):
-        earlier = torch.arange(N, device=device) < bunch  # (N,) bunches already drawn
-        found = torch.zeros(n, dtype=torch.bool, device=device)
-        for round_index in range(_TARGET_ROUNDS):
-            first_draw = torch.tensor((bunch * _TARGET_ROUNDS + round_index) * count * 3, dtype=torch.int64)
-            stem, q, valid = draw_round(arms, roles, config, keys, start_points, box, stems, earlier, first_draw)
-            take = valid & ~found
-            stems[:, bunch] = torch.where(take.unsqueeze(-1), stem, stems[:, bunch])
-            goal_q[:, bunch] = torch.where(take[:, None, None], q, goal_q[:, bunch])
-            found = found | take
-            if bool(found.all()):
-                break
+    goal_q = torch.stack([arm.start_q for arm in arms]).expand(n, N, A, -1).clone()
+    chosen = torch.zeros(n, N, dtype=torch.bool, device=device)
+    for round_index in range(_TARGET_ROUNDS):
+        first_draw = torch.tensor(round_index * N * count * 3, dtype=torch.int64)
+        if round_index == 0:
+            stems, goal_q, chosen = draw_round(arms, roles, config, keys, start_points, box, stems, goal_q, chosen, first_draw)
         else:
-            raise RuntimeError(
-                f"no reachable bunch found after {_TARGET_ROUNDS * count} candidates; the target region "
-                "(target_radius, target_azimuth_deg, target_elevation_deg) lies outside the arms' common "
-                "workspace, or bunch_spacing / arm_clearance leave no room"
-            )
-    hold = stems - torch.tensor([0.0, 0.0, config.hold_drop], device=device)
-    return stems, hold, goal_q
+            missing = (~chosen.all(dim=-1)).nonzero(as_tuple=True)[0]
+            rows = bunch_round(
+                arms, roles, config, keys[missing], start_points, box, stems[missing], goal_q[missing], chosen[missing],
+                first_draw,
+            )  # fmt: skip
+            stems[missing], goal_q[missing], chosen[missing] = rows
+        if bool(chosen.all()):
+            hold = stems - torch.tensor([0.0, 0.0, config.hold_drop], device=device)
+            return stems, hold, goal_q
+    raise RuntimeError(
+        f"no reachable bunch found after {_TARGET_ROUNDS * count} candidates; the target region "
+        "(target_radius, target_azimuth_deg, target_elevation_deg) lies outside the arms' common "
+        "workspace, or bunch_spacing / arm_clearance leave no room"
+    )
 
 
 def bunch_round(
@@ -111,11 +114,12 @@ def bunch_round(
     keys: torch.Tensor,
     start_points: torch.Tensor,
     box: tuple[torch.Tensor, torch.Tensor] | None,
-    earlier_stems: torch.Tensor,
-    earlier: torch.Tensor,
+    stems: torch.Tensor,
+    goal_q: torch.Tensor,
+    chosen: torch.Tensor,
     first_draw: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """One round of bunch candidates: the first that every arm reaches is kept.
+    """One round of candidates for every bunch: each missing bunch keeps its first valid one.
 
     Stems are drawn in a spherical sector in front of the shoulders (their mid-point when there
     are two arms). A candidate is valid when inverse kinematics reaches each arm's point (the
@@ -123,20 +127,22 @@ def bunch_round(
     inside each one's approach range: ``cutter_approach_deg``, ``gripper_approach_deg``), every such pose
     keeps ``fixture_clearance`` from the deck and the box, the two arms' poses keep
     ``arm_clearance`` from each other, each point lies at least ``min_target_distance`` from its
-    arm's start tool point, and the stem keeps ``bunch_spacing`` from the earlier bunches.
+    arm's start tool point, the bunch does not hang over the collection box, and the stem keeps
+    ``bunch_spacing`` from the bunches already chosen.
 
     Args:
-        earlier_stems: Stems drawn so far, ``(n, N, 3)``.
-        earlier: Which of them count, ``(N,)`` bool.
+        stems: Stems chosen so far, ``(n, N, 3)``.
+        goal_q: Poses chosen so far, ``(n, N, A, n_joints)``.
+        chosen: Which bunches are chosen, ``(n, N)`` bool.
         first_draw: First draw index of the round in the world's stream.
 
     Returns:
-        ``(stem (n, 3), goal_q (n, A, n_joints), found (n,))``; where nothing was found the stem is
-        zero and the poses are the start poses.
+        The updated ``(stems, goal_q, chosen)``.
     """
-    n, A, count = keys.shape[0], len(arms), config.target_candidates
+    n, N, A, count = keys.shape[0], config.num_bunches, len(arms), config.target_candidates
+    stems, goal_q, chosen = stems.clone(), goal_q.clone(), chosen.clone()
     shoulders = start_points[:, 1] if arms[0].n_joints > 1 else start_points[:, 0]  # (A, 3)
-    u = uniform(keys, _DRAWS["target"] + first_draw, count * 3).view(n, count, 3)
+    u = uniform(keys, _DRAWS["target"] + first_draw, N * count * 3).view(n, N, count, 3)
     radius = config.target_radius[0] + u[..., 0] * (config.target_radius[1] - config.target_radius[0])
     azimuth = math.radians(config.target_azimuth_deg) * (2 * u[..., 1] - 1)
     el_low, el_high = (math.radians(v) for v in config.target_elevation_deg)
@@ -144,40 +150,47 @@ def bunch_round(
     direction = torch.stack(
         (torch.cos(elevation) * torch.cos(azimuth), torch.cos(elevation) * torch.sin(azimuth), torch.sin(elevation)),
         dim=-1,
-    )  # (n, C, 3) in the first arm's base frame
+    )  # (n, N, C, 3) in the first arm's base frame
     stem = shoulders.mean(dim=0) + (radius.unsqueeze(-1) * direction) @ arms[0].base_rotation.T
     drop = torch.tensor([0.0, 0.0, config.hold_drop], device=keys.device)
     valid = (stem - drop)[..., 2] - config.bunch_length - config.bunch_radius > config.ground_z  # the bunch hangs clear of the deck
+    if box is not None:  # no vine hangs over the collection box
+        margin = box[1][:2] + config.bunch_radius + config.fixture_clearance
+        valid = valid & ((stem[..., :2] - box[0][:2]).abs() > margin).any(dim=-1)
     poses, capsules = [], []
     for a, (arm, role) in enumerate(zip(arms, roles)):
         point = stem if role == "picker" else stem - drop
         # Two arms at one bunch keep apart: the cutter comes from above, the gripper from below
         approach = config.cutter_approach_deg if role == "picker" else config.gripper_approach_deg
         approach = tuple(math.radians(v) for v in approach) if A == 2 else None
-        q, reachable = arm.inverse(point, approach_samples=TARGET_APPROACH_SAMPLES, approach_elevation=approach)
-        segments = arm.link_segments(q)  # (n, C, L, 2, 3)
-        clearance = fixture_gap(segments, arm.link_radii, config, box)  # (n, C)
+        samples = TARGET_APPROACH_SAMPLES if approach is None else RANGED_APPROACH_SAMPLES
+        q, reachable = arm.inverse(point, approach_samples=samples, approach_elevation=approach)
+        segments = arm.link_segments(q)  # (n, N, C, L, 2, 3)
+        clearance = fixture_gap(segments, arm.link_radii, config, box)  # (n, N, C)
         far_enough = (point - start_points[a, -1]).norm(dim=-1) >= config.min_target_distance
         valid = valid & reachable & (clearance >= config.fixture_clearance) & far_enough
         poses.append(q)
         capsules.append(segments)
     if A == 2:
         gap = capsule_capsule_distance(
-            capsules[0][:, :, :, None, 0], capsules[0][:, :, :, None, 1], arms[0].link_radii[:, None],
-            capsules[1][:, :, None, :, 0], capsules[1][:, :, None, :, 1], arms[1].link_radii[None, :],
-        ).flatten(2).amin(dim=-1)  # (n, C)  # fmt: skip
+            capsules[0][..., :, None, 0, :], capsules[0][..., :, None, 1, :], arms[0].link_radii[:, None],
+            capsules[1][..., None, :, 0, :], capsules[1][..., None, :, 1, :], arms[1].link_radii[None, :],
+        ).flatten(-2).amin(dim=-1)  # (n, N, C)  # fmt: skip
         valid = valid & (gap >= config.arm_clearance)
-    spacing = (stem.unsqueeze(2) - earlier_stems.unsqueeze(1)).norm(dim=-1)  # (n, C, N)
-    valid = valid & ((spacing >= config.bunch_spacing) | ~earlier).all(dim=-1)
-    goal_q = torch.stack(poses, dim=2)  # (n, C, A, n_joints)
-    first = valid.to(torch.int8).argmax(dim=-1)  # index of the first valid candidate
-    found = valid.any(dim=-1)
+    candidate_q = torch.stack(poses, dim=3)  # (n, N, C, A, n_joints)
     rows = torch.arange(n, device=keys.device)
-    stem, goal_q = stem[rows, first], goal_q[rows, first]
-    stem = torch.where(found.unsqueeze(-1), stem, torch.zeros_like(stem))
-    start_q = torch.stack([arm.start_q for arm in arms])  # (A, n_joints)
-    goal_q = torch.where(found[:, None, None], goal_q, start_q)
-    return stem, goal_q, found
+    others = ~torch.eye(N, dtype=torch.bool, device=keys.device)  # (N, N)
+    for bunch in range(N):
+        # Spacing from every other bunch chosen so far (in this round or an earlier one)
+        spacing = (stem[:, bunch, :, None] - stems[:, None]).norm(dim=-1)  # (n, C, N)
+        apart = ((spacing >= config.bunch_spacing) | ~(chosen & others[bunch]).unsqueeze(1)).all(dim=-1)
+        ok = valid[:, bunch] & apart  # (n, C)
+        first = ok.to(torch.int8).argmax(dim=-1)
+        take = ok.any(dim=-1) & ~chosen[:, bunch]
+        stems[:, bunch] = torch.where(take.unsqueeze(-1), stem[rows, bunch, first], stems[:, bunch])
+        goal_q[:, bunch] = torch.where(take[:, None, None], candidate_q[rows, bunch, first], goal_q[:, bunch])
+        chosen[:, bunch] = chosen[:, bunch] | take
+    return stems, goal_q, chosen
 
 
 def fixture_gap(

@@ -6,7 +6,11 @@ import math
 
 import torch
 
-from multipick.geometry.distance import capsule_capsule_distance, capsule_obb_distance, segment_obb_penetration
+from multipick.geometry.distance import (
+    capsule_capsule_distance,
+    capsule_obb_distance,
+    segment_obb_penetration,
+)
 from multipick.robot.arm import Arm
 from multipick.world.config import SceneConfig
 from multipick.world.random import stream_keys, world_seeds
@@ -106,7 +110,13 @@ class World:
         else:
             self.cell_q = torch.zeros(C, n, device=dev)
 
-        self._move = torch.compile(self._moved, dynamic=False) if compile else self._moved
+        # Compiled as separate kernels: fused into one, the distance kernel recomputes the kinematics
+        # for every capsule–box pair and each part slows the others (measured on CPU, 4096 worlds)
+        compiled = (lambda f: torch.compile(f, dynamic=False)) if compile else (lambda f: f)
+        self._kinematics_kernel = compiled(self._kinematics)
+        self._distance_kernel = compiled(self._capsule_obstacle_distance)
+        self._arm_contact_kernel = compiled(self._arm_contacts)
+        self._bunch_contact_kernel = compiled(self._bunch_contacts)
         # Scene draws run on fixed-size chunks of worlds, so a compiled draw never meets a new shape
         self.draw_chunk = min(num_worlds, DRAW_CHUNK)
         self._bunch_round = torch.compile(bunch_round, dynamic=False) if compile else bunch_round
@@ -163,7 +173,7 @@ class World:
             return
         keys = stream_keys(self.world_seed[env_ids], self.episode[env_ids])
         self.episode[env_ids] += 1
-        stem, hold, cells, goal_q, obstacles = self._draw_scenes(keys)
+        stem, hold, cells, goal_q, obstacles, geometry = self._draw_scenes(keys)
         self.stem_point[env_ids] = stem
         self.hold_point[env_ids] = hold
         self.bunch_cell[env_ids] = cells
@@ -171,12 +181,13 @@ class World:
         for name in ("centre", "rotation", "half_extents", "flexible", "present"):
             getattr(self.obstacles, name)[env_ids] = getattr(obstacles, name)
         self.obstacle_support[env_ids] = obstacles.support
-        start_q = self.start_q.expand(env_ids.numel(), -1, -1).clone()
-        if self.start_holding:
-            start_q[:, self.collector] = goal_q[:, 0, self.collector]
-        self.episode_start_q[env_ids] = start_q
+        self.episode_start_q[env_ids] = geometry[0]
         self.carrying[env_ids] = self.start_holding
-        self.place_arms(env_ids, start_q)
+        for name, value in zip(self._GEOMETRY, geometry):
+            getattr(self, name)[env_ids] = value
+
+    # What :meth:`_configured` returns, by attribute name
+    _GEOMETRY = ("q", "joint_points", "link_capsules", "obstacle_gap", "closest_param", "bunch_gap", "rigid_contact")
 
     def place_arms(self, env_ids: torch.Tensor, q: torch.Tensor) -> None:
         """Puts the arms of the given worlds in configuration ``q`` ``(m, A, n)`` and updates their contacts."""
@@ -185,12 +196,12 @@ class World:
             q.to(self.device), o.centre[env_ids], o.rotation[env_ids], o.half_extents[env_ids], o.flexible[env_ids],
             self.carrying[env_ids],
         )  # fmt: skip
-        for name, value in zip(("q", "joint_points", "link_capsules", "obstacle_gap", "closest_param",
-                                "bunch_gap", "rigid_contact"), geometry):  # fmt: skip
+        for name, value in zip(self._GEOMETRY, geometry):
             getattr(self, name)[env_ids] = value
 
     def _draw_scenes(self, keys: torch.Tensor):
-        """New scenes for the streams ``keys`` ``(m,)``: stems, hold points, cells, goal poses, obstacles.
+        """New scenes for the streams ``keys`` ``(m,)``: stems, hold points, cells, goal poses, obstacles,
+        and the start pose's geometry (see :attr:`_GEOMETRY`).
 
         The worlds are drawn in chunks of :attr:`draw_chunk` (the last one padded by repeating its
         last key), so that the compiled draws always see the same shapes.
@@ -205,13 +216,14 @@ class World:
             )
             cells = assign_cells(block, self.num_bunches, self.num_cells)
             parts.append((stem, hold, cells, goal_q, *self._draw_obstacles(block, stem, hold, cells, goal_q)))
-        stem, hold, cells, goal_q, centre, rotation, half, flexible, present = (
+        stem, hold, cells, goal_q, centre, rotation, half, flexible, present, *geometry = (
             torch.cat(field)[:m] for field in zip(*parts)
         )
-        return stem, hold, cells, goal_q, Obstacles(centre, rotation, half, flexible, present)
+        return stem, hold, cells, goal_q, Obstacles(centre, rotation, half, flexible, present), geometry
 
     def _obstacles_for(self, keys, stem, hold, cells, goal_q):
-        """Obstacles of new scenes near each arm's way to its targets, clear of every target and pose.
+        """Obstacles of new scenes near each arm's way to its targets, clear of every target and pose,
+        then the geometry of the episode's start pose among them.
 
         Slot ``k`` lies near line ``k mod (N · A)``: from arm ``a``'s start tool point to its point
         of bunch ``j`` (the stem for the picker, the hold point for the collector), or, when the
@@ -261,7 +273,9 @@ class World:
             torch.cat(keep_capsules, dim=1), torch.cat(keep_radii), torch.cat(keep_gaps),
         )  # fmt: skip
         o = obstacles
-        return o.centre, o.rotation, o.half_extents, o.flexible, o.present
+        carrying = torch.full((m,), self.start_holding, device=self.device)
+        geometry = self._configured(start_q, o.centre, o.rotation, o.half_extents, o.flexible & o.present, carrying)
+        return o.centre, o.rotation, o.half_extents, o.flexible, o.present, *geometry
 
     def _cell_poses(self) -> torch.Tensor:
         """The collector's inverse-kinematics pose at every cell; a cell it cannot reach is a ``ValueError``."""
@@ -293,50 +307,72 @@ class World:
             actions: ``(B, A, n)``.
         """
         o = self.obstacles
-        moved = self._move(self.q, actions, o.centre, o.rotation, o.half_extents, o.flexible, self.carrying)
-        (self.q, self.joint_points, self.link_capsules, self.obstacle_gap, self.closest_param, self.bunch_gap,
-         self.rigid_contact) = moved  # fmt: skip
-
-    def _moved(self, q, actions, centre, rotation, half_extents, flexible, carrying):
-        """The configuration after a move and its contact geometry (see :meth:`_configured`)."""
-        q = torch.maximum(torch.minimum(q + actions.clamp(-1.0, 1.0) * self.action_step, self.joint_upper), self.joint_lower)
-        return self._configured(q, centre, rotation, half_extents, flexible, carrying)
+        q = torch.maximum(torch.minimum(self.q + actions.clamp(-1.0, 1.0) * self.action_step, self.joint_upper), self.joint_lower)
+        points, capsules = self._kinematics_kernel(q)
+        gap, param = self._distance_kernel(capsules, o.centre, o.rotation, o.half_extents)
+        rigid_contact = self._arm_contact_kernel(capsules, gap, o.flexible)
+        if self.collector is not None:
+            bunch_gap, bunch_contact = self._bunch_contact_kernel(
+                points, capsules, o.centre, o.rotation, o.half_extents, o.flexible, self.carrying
+            )
+            rigid_contact = rigid_contact | bunch_contact
+        else:
+            bunch_gap = self.bunch_gap
+        self.q, self.joint_points, self.link_capsules, self.obstacle_gap, self.closest_param = q, points, capsules, gap, param
+        self.bunch_gap, self.rigid_contact = bunch_gap, rigid_contact
 
     def _configured(self, q, centre, rotation, half_extents, flexible, carrying):
         """Joint points, capsules, obstacle distances, closest parameters, carried-bunch distances and
-        terminal contacts of configuration ``q`` ``(m, A, n)``.
+        terminal contacts of configuration ``q`` ``(m, A, n)`` (see :meth:`_contact_geometry`)."""
+        points, capsules = self._kinematics(q)
+        gap, param = self._capsule_obstacle_distance(capsules, centre, rotation, half_extents)
+        bunch_gap, rigid_contact = self._contact_geometry(points, capsules, gap, centre, rotation, half_extents, flexible, carrying)
+        return q, points, capsules, gap, param, bunch_gap, rigid_contact
+
+    def _contact_geometry(self, points, capsules, gap, centre, rotation, half_extents, flexible, carrying):
+        """Carried-bunch distances ``(m, K)`` and terminal contacts ``(m, A)`` of a configuration.
 
         A terminal contact is touching a rigid obstacle (every obstacle outside flexible mode), the
         deck, the collection box or the other arm; the carried bunch touching any of them (or the
         picker) is a contact of the collector.
         """
-        points, capsules = self._kinematics(q)
-        gap, param = self._capsule_obstacle_distance(capsules, centre, rotation, half_extents)
+        rigid_contact = self._arm_contacts(capsules, gap, flexible)
+        bunch_gap = torch.full(centre.shape[:2], FAR, device=points.device)
+        if self.collector is not None:
+            bunch_gap, bunch_contact = self._bunch_contacts(points, capsules, centre, rotation, half_extents, flexible, carrying)
+            rigid_contact = rigid_contact | bunch_contact
+        return bunch_gap, rigid_contact
+
+    def _arm_contacts(self, capsules, gap, flexible):
+        """Whether each arm touches a rigid obstacle, the deck, the box or another arm, ``(m, A)``."""
         rigid = ~flexible if self.scene.flexible else torch.ones_like(flexible)  # (m, K)
         touching_rigid = (gap < 0) & rigid[:, None, None, :]  # (m, A, L, K)
         rigid_contact = touching_rigid.flatten(2).any(dim=-1) | (fixture_gap(capsules, self.link_radii, self.scene, self.box) < 0)
         if self.num_arms > 1:
             rigid_contact = rigid_contact | (self.arm_gaps(capsules) < 0)
-        bunch_gap = torch.full(centre.shape[:2], FAR, device=q.device)
-        if self.collector is not None:
-            bunch = self.bunch_capsule(points[:, self.collector, -1])  # (m, 2, 3)
-            radius = self.scene.bunch_radius
-            bunch_gap, _ = capsule_obb_distance(
-                bunch[:, None, 0], bunch[:, None, 1], radius, centre, rotation, half_extents
-            )  # (m, K)
-            bunch_touch = ((bunch_gap < 0) & rigid).any(dim=-1)
-            bunch_touch = bunch_touch | (fixture_gap(bunch.unsqueeze(1), torch.full((1,), radius, device=q.device),
-                                                     self.scene, self.box) < 0)  # fmt: skip
-            if self.picker is not None:
-                picker = capsules[:, self.picker]  # (m, L, 2, 3)
-                picker_gap = capsule_capsule_distance(
-                    bunch[:, None, 0], bunch[:, None, 1], radius, picker[:, :, 0], picker[:, :, 1], self.link_radii[self.picker]
-                ).amin(dim=-1)  # fmt: skip
-                bunch_touch = bunch_touch | (picker_gap < 0)
-            bunch_touch = bunch_touch & carrying
-            bunch_gap = torch.where(carrying.unsqueeze(-1), bunch_gap, torch.full_like(bunch_gap, FAR))
-            rigid_contact = rigid_contact | (bunch_touch.unsqueeze(-1) & (torch.arange(self.num_arms, device=q.device) == self.collector))
-        return q, points, capsules, gap, param, bunch_gap, rigid_contact
+        return rigid_contact
+
+    def _bunch_contacts(self, points, capsules, centre, rotation, half_extents, flexible, carrying):
+        """The carried bunch's obstacle distances ``(m, K)`` (``FAR`` when nothing is carried) and
+        whether it touches a rigid obstacle, the deck, the box or the picker, as a contact of the
+        collector ``(m, A)``."""
+        device = points.device
+        rigid = ~flexible if self.scene.flexible else torch.ones_like(flexible)  # (m, K)
+        bunch = self.bunch_capsule(points[:, self.collector, -1])  # (m, 2, 3)
+        radius = self.scene.bunch_radius
+        bunch_gap, _ = capsule_obb_distance(bunch[:, None, 0], bunch[:, None, 1], radius, centre, rotation, half_extents)
+        touch = ((bunch_gap < 0) & rigid).any(dim=-1)
+        touch = touch | (fixture_gap(bunch.unsqueeze(1), torch.full((1,), radius, device=device), self.scene, self.box) < 0)
+        if self.picker is not None:
+            picker = capsules[:, self.picker]  # (m, L, 2, 3)
+            picker_gap = capsule_capsule_distance(
+                bunch[:, None, 0], bunch[:, None, 1], radius, picker[:, :, 0], picker[:, :, 1], self.link_radii[self.picker]
+            ).amin(dim=-1)  # fmt: skip
+            touch = touch | (picker_gap < 0)
+        touch = touch & carrying
+        bunch_gap = torch.where(carrying.unsqueeze(-1), bunch_gap, torch.full_like(bunch_gap, FAR))
+        collector = torch.arange(self.num_arms, device=device) == self.collector
+        return bunch_gap, touch.unsqueeze(-1) & collector
 
     def bunch_capsule(self, gripper: torch.Tensor) -> torch.Tensor:
         """The carried bunch hanging from gripper points ``(m, 3)``: capsule segments ``(m, 2, 3)``."""
