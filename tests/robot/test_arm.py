@@ -107,3 +107,16 @@ def test_bad_inputs_are_clear_errors(tmp_path):
     broken.write_text("<robot><link name='a'")
     with pytest.raises(ValueError, match="from the URDF"):
         Arm.from_urdf(broken, tool_link="a")
+
+
+def test_inverse_kinematics_keeps_the_approach_inside_its_elevation_range():
+    arm = Arm.paper()
+    points = torch.tensor([[0.4, 0.0, 0.0], [0.35, 0.15, 0.1], [0.3, -0.2, -0.1]])
+    for low, high in ((-math.pi / 2, -0.3), (0.3, math.pi / 2)):
+        q, valid = arm.inverse(points, approach_samples=8, approach_elevation=(low, high))
+        assert valid.all()
+        joints = arm.joint_positions(q)
+        assert (joints[:, -1] - points).norm(dim=-1).max() < 1e-4
+        direction = joints[:, -1] - joints[:, -2]
+        elevation = torch.asin(direction[:, 2] / direction.norm(dim=-1))
+        assert (elevation >= low - 1e-4).all() and (elevation <= high + 1e-4).all()
