@@ -111,7 +111,7 @@ def test_bad_inputs_are_clear_errors(tmp_path):
 
 def test_inverse_kinematics_keeps_the_approach_inside_its_elevation_range():
     arm = Arm.paper()
-    points = torch.tensor([[0.4, 0.0, 0.0], [0.35, 0.15, 0.1], [0.3, -0.2, -0.1]])
+    points = torch.tensor([[0.4, 0.0, 0.0], [0.3, 0.15, -0.05], [0.3, -0.2, -0.1]])
     for low, high in ((-math.pi / 2, -0.3), (0.3, math.pi / 2)):
         q, valid = arm.inverse(points, approach_samples=8, approach_elevation=(low, high))
         assert valid.all()
