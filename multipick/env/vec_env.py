@@ -53,6 +53,8 @@ class VecEnv:
             self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps, compile=compile
         )
         self._motion_terms = torch.compile(motion_terms, dynamic=False) if compile else motion_terms
+        # The task's targets are a small pure function of the state: one kernel
+        self._task_targets = torch.compile(task.targets, dynamic=False) if compile else task.targets
         B, A, n = num_envs, len(self.agents), self.world.n_joints
         dev = self.device
         self.steps = torch.zeros(B, dtype=torch.int64, device=dev)
@@ -63,7 +65,7 @@ class VecEnv:
         self.episode_terms = torch.zeros(B, A, len(REWARD_TERMS), device=dev)
         self.path_length = torch.zeros(B, A, device=dev)
         self.task.reset_idx(self.world, torch.arange(B, device=dev))
-        self.targets = self.task.targets(self.world)  # (B, A, 3) each agent's current target
+        self.targets = self._task_targets(self.world)  # (B, A, 3) each agent's current target
         self._restart_targets(torch.ones(B, A, dtype=torch.bool, device=dev))
 
     # ------------------------------------------------------------------ spaces
@@ -107,7 +109,7 @@ class VecEnv:
         self.path_length[env_ids] = 0.0
         changed = torch.zeros(self.num_envs, len(self.agents), dtype=torch.bool, device=self.device)
         changed[env_ids] = True
-        self.targets = self.task.targets(self.world)
+        self.targets = self._task_targets(self.world)
         self._restart_targets(changed)
 
     def _restart_targets(self, changed: torch.Tensor) -> None:
@@ -140,7 +142,7 @@ class VecEnv:
         self.path_length += (world.tool_point - tool_before).norm(dim=-1)
 
         # Reward terms (targets read afresh: the world may have been edited since the last step)
-        targets = self.task.targets(world)
+        targets = self._task_targets(world)
         goal, obstacle, time, self.best_distance, within = self._motion_terms(
             self.config.rewards,
             capsules_before,
@@ -175,7 +177,7 @@ class VecEnv:
         episode = None
         if bool(done.any()):
             episode = self._episode_stats(done, success, crashed)
-        self.targets = self.task.targets(world)
+        self.targets = self._task_targets(world)
         self._restart_targets((self.targets != targets).any(dim=-1))
         if self.autoreset and episode is not None:
             self._reset_idx(done.nonzero(as_tuple=True)[0])

@@ -30,6 +30,8 @@ _TARGET_ROUNDS = 8
 # circle for one arm, inside each arm's approach range for two.
 TARGET_APPROACH_SAMPLES = 16
 RANGED_APPROACH_SAMPLES = 8
+# Worlds drawn together in the rounds after the first (only those still missing a bunch).
+LATE_ROUND_BLOCK = 8
 # Where empty obstacle slots are parked: far below the deck, never near an arm.
 PARKED_CENTRE = (0.0, 0.0, -100.0)
 PARKED_HALF_EXTENT = 1e-3
@@ -64,8 +66,9 @@ def sample_bunches(
 
     Each round draws ``target_candidates`` stems for every bunch still missing (see
     :func:`bunch_round`); worlds left with a missing bunch draw another round, up to
-    ``_TARGET_ROUNDS``. Only the first round runs on every world (through ``draw_round``, which may
-    be compiled for the batch's shape); later rounds run on the few worlds still missing a bunch.
+    ``_TARGET_ROUNDS``. Only the first round runs on every world; later rounds run on the few worlds
+    still missing a bunch, in blocks of ``LATE_ROUND_BLOCK``, so that a compiled ``draw_round``
+    meets two shapes only.
 
     Args:
         arms: The arms, one per agent.
@@ -91,12 +94,17 @@ def sample_bunches(
         if round_index == 0:
             stems, goal_q, chosen = draw_round(arms, roles, config, keys, start_points, box, stems, goal_q, chosen, first_draw)
         else:
+            # The few worlds still missing a bunch, in blocks of a fixed size (the last padded by
+            # repeating a world: the repeat computes the same values again)
             missing = (~chosen.all(dim=-1)).nonzero(as_tuple=True)[0]
-            rows = bunch_round(
-                arms, roles, config, keys[missing], start_points, box, stems[missing], goal_q[missing], chosen[missing],
-                first_draw,
-            )  # fmt: skip
-            stems[missing], goal_q[missing], chosen[missing] = rows
+            block = min(LATE_ROUND_BLOCK, n)
+            missing = torch.cat((missing, missing[-1:].expand((-missing.numel()) % block)))
+            for start in range(0, missing.numel(), block):
+                rows = missing[start : start + block]
+                stems[rows], goal_q[rows], chosen[rows] = draw_round(
+                    arms, roles, config, keys[rows], start_points, box, stems[rows], goal_q[rows], chosen[rows],
+                    first_draw,
+                )  # fmt: skip
         if bool(chosen.all()):
             hold = stems - torch.tensor([0.0, 0.0, config.hold_drop], device=device)
             return stems, hold, goal_q
