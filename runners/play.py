@@ -91,14 +91,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"(rows of the first {SHOWN_EPISODES} of {B} episodes)")
     share = {name: outcome.count(name) / B for name in ("success", "collision", "timeout")}
     first = stats[env.agents[0]]
-    print(
+    summary = (
         f"{B} episodes of {args.task}: success {share['success']:.1%}, collision {share['collision']:.1%}, "
-        f"timeout {share['timeout']:.1%}, mean steps {first['steps'].mean().item():.1f}, "
-        f"bunches placed {first['bunches_placed'].mean().item():.2f} of {env.world.num_bunches}"
-        if env.world.collector is not None
-        else f"{B} episodes of {args.task}: success {share['success']:.1%}, collision {share['collision']:.1%}, "
         f"timeout {share['timeout']:.1%}, mean steps {first['steps'].mean().item():.1f}"
     )
+    if env.world.collector is not None:
+        summary += f", bunches placed {first['bunches_placed'].mean().item():.2f} of {env.world.num_bunches}"
+    print(summary)
     if args.svg:
         from runners.picture import side_view_svg, write_svg
 

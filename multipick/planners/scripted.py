@@ -40,9 +40,13 @@ class ScriptedController:
         self.lift = torch.tensor([0.0, 0.0, lift], device=world.device)
         B = world.num_worlds
         self.lowered = torch.zeros(B, dtype=torch.bool, device=world.device)  # cut bunch lowered
-        self.over_cell = torch.zeros(B, dtype=torch.bool, device=world.device)  # bunch on its way to the cell
         self.via = torch.zeros(B, dtype=torch.bool, device=world.device)  # going through the pose above the cell
         self.transfer_q = world.q[:, 0].clone()  # (B, n) the collector's chosen pose above the carried bunch's cell
+
+    @property
+    def over_cell(self) -> torch.Tensor:
+        """Whether each world's carried bunch is lowered and on its last leg to the cell, ``(B,)``."""
+        return self.world.carrying & self.lowered & ~self.via
 
     def actions(self) -> dict[str, torch.Tensor]:
         """This step's actions.
@@ -106,7 +110,6 @@ class ScriptedController:
         if onward.numel():
             self.transfer_q[onward], _ = self._clear_pose(a, onward, cell[onward])
             self.via[onward] = False
-        self.over_cell = world.carrying & self.lowered & ~self.via
         return torch.where(self.lowered.unsqueeze(-1), self.transfer_q, lowering)
 
     def _clear_pose(self, a: int, worlds: torch.Tensor, point: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -113,10 +113,9 @@ class World:
         # Compiled as separate kernels: fused into one, the distance kernel recomputes the kinematics
         # for every capsule–box pair and each part slows the others (measured on CPU, 4096 worlds)
         compiled = (lambda f: torch.compile(f, dynamic=False)) if compile else (lambda f: f)
-        self._kinematics_kernel = compiled(self._kinematics)
-        self._distance_kernel = compiled(self._capsule_obstacle_distance)
-        self._arm_contact_kernel = compiled(self._arm_contacts)
-        self._bunch_contact_kernel = compiled(self._bunch_contacts)
+        self._kernels = tuple(
+            compiled(f) for f in (self._kinematics, self._capsule_obstacle_distance, self._arm_contacts, self._bunch_contacts)
+        )
         # Scene draws run on fixed-size chunks of worlds, so a compiled draw never meets a new shape
         self.draw_chunk = min(num_worlds, DRAW_CHUNK)
         self._bunch_round = torch.compile(bunch_round, dynamic=False) if compile else bunch_round
@@ -308,40 +307,34 @@ class World:
         """
         o = self.obstacles
         q = torch.maximum(torch.minimum(self.q + actions.clamp(-1.0, 1.0) * self.action_step, self.joint_upper), self.joint_lower)
-        points, capsules = self._kinematics_kernel(q)
-        gap, param = self._distance_kernel(capsules, o.centre, o.rotation, o.half_extents)
-        rigid_contact = self._arm_contact_kernel(capsules, gap, o.flexible)
-        if self.collector is not None:
-            bunch_gap, bunch_contact = self._bunch_contact_kernel(
-                points, capsules, o.centre, o.rotation, o.half_extents, o.flexible, self.carrying
-            )
-            rigid_contact = rigid_contact | bunch_contact
-        else:
-            bunch_gap = self.bunch_gap
-        self.q, self.joint_points, self.link_capsules, self.obstacle_gap, self.closest_param = q, points, capsules, gap, param
-        self.bunch_gap, self.rigid_contact = bunch_gap, rigid_contact
+        geometry = self._configured(q, o.centre, o.rotation, o.half_extents, o.flexible, self.carrying, self._kernels)
+        for name, value in zip(self._GEOMETRY, geometry):
+            setattr(self, name, value)
 
-    def _configured(self, q, centre, rotation, half_extents, flexible, carrying):
+    def _configured(self, q, centre, rotation, half_extents, flexible, carrying, kernels=None):
         """Joint points, capsules, obstacle distances, closest parameters, carried-bunch distances and
-        terminal contacts of configuration ``q`` ``(m, A, n)`` (see :meth:`_contact_geometry`)."""
-        points, capsules = self._kinematics(q)
-        gap, param = self._capsule_obstacle_distance(capsules, centre, rotation, half_extents)
-        bunch_gap, rigid_contact = self._contact_geometry(points, capsules, gap, centre, rotation, half_extents, flexible, carrying)
-        return q, points, capsules, gap, param, bunch_gap, rigid_contact
-
-    def _contact_geometry(self, points, capsules, gap, centre, rotation, half_extents, flexible, carrying):
-        """Carried-bunch distances ``(m, K)`` and terminal contacts ``(m, A)`` of a configuration.
+        terminal contacts of configuration ``q`` ``(m, A, n)``, in the order of :attr:`_GEOMETRY`.
 
         A terminal contact is touching a rigid obstacle (every obstacle outside flexible mode), the
         deck, the collection box or the other arm; the carried bunch touching any of them (or the
         picker) is a contact of the collector.
+
+        Args:
+            kernels: The (compiled) kinematics, distance, arm-contact and bunch-contact functions for
+                the whole batch; the plain methods when None (any number of worlds).
         """
-        rigid_contact = self._arm_contacts(capsules, gap, flexible)
-        bunch_gap = torch.full(centre.shape[:2], FAR, device=points.device)
+        kinematics, distance, arm_contacts, bunch_contacts = kernels or (
+            self._kinematics, self._capsule_obstacle_distance, self._arm_contacts, self._bunch_contacts
+        )
+        points, capsules = kinematics(q)
+        gap, param = distance(capsules, centre, rotation, half_extents)
+        rigid_contact = arm_contacts(capsules, gap, flexible)
         if self.collector is not None:
-            bunch_gap, bunch_contact = self._bunch_contacts(points, capsules, centre, rotation, half_extents, flexible, carrying)
+            bunch_gap, bunch_contact = bunch_contacts(points, capsules, centre, rotation, half_extents, flexible, carrying)
             rigid_contact = rigid_contact | bunch_contact
-        return bunch_gap, rigid_contact
+        else:
+            bunch_gap = torch.full(centre.shape[:2], FAR, device=q.device)
+        return q, points, capsules, gap, param, bunch_gap, rigid_contact
 
     def _arm_contacts(self, capsules, gap, flexible):
         """Whether each arm touches a rigid obstacle, the deck, the box or another arm, ``(m, A)``."""

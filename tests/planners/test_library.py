@@ -1,6 +1,5 @@
 """The collection path library: clear paths into every cell, files that round-trip, replay that places bunches."""
 
-import json
 
 import pytest
 import torch
@@ -8,7 +7,6 @@ import torch
 import multipick
 from multipick.planners.library import CollectionPathLibrary, LibraryController
 from multipick.planners.paths import straight_path_clear
-from runners.cli import main
 from runners.library import measure_library
 
 
@@ -176,27 +174,3 @@ def test_measurement_reports_positive_times_and_both_controllers(library, tmp_pa
     assert torch.equal(CollectionPathLibrary.load(tmp_path / "library.pt").waypoints, library.waypoints)
     with pytest.raises(ValueError, match="episodes=0"):
         measure_library(episodes=0)
-
-
-def test_library_command_replays_a_saved_library_and_writes_json(library, tmp_path, capsys):
-    saved, report = library.save(tmp_path / "library.pt"), tmp_path / "library.json"
-    assert main(["library", "--episodes", "3", "--seed", "2", "--load", str(saved), "--json", str(report)]) == 0
-    out = capsys.readouterr().out
-    assert f"loaded from {saved}" in out and "planned from scratch" in out and "library (replays)" in out
-    result = json.loads(report.read_text())
-    assert result["episodes"] == 3 and result["scratch_ms"] > 0 and result["library_ms"] > 0
-
-
-@pytest.mark.parametrize(
-    "argv, message",
-    [
-        (["library", "--episodes", "0"], "--episodes=0"),
-        (["library", "--seed", "-1"], "--seed=-1"),
-        (["library", "--threads", "0"], "--threads=0"),
-        (["library", "--load", "nowhere.pt"], "no such collection path library"),
-    ],
-)
-def test_library_command_bad_input_is_one_line(capsys, argv, message):
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err

@@ -4,6 +4,8 @@ import json
 
 import pytest
 
+import multipick
+from multipick.planners.library import CollectionPathLibrary
 from runners.cli import main
 
 
@@ -27,6 +29,10 @@ def test_help_lists_the_commands(capsys):
         (["bench", "--obstacles", "-1"], "num_obstacles=-1"),
         (["bench", "--device", "abacus"], "device='abacus'"),
         (["bench", "--task", "pick,harvest"], "unknown task 'harvest'"),
+        (["library", "--episodes", "0"], "--episodes=0"),
+        (["library", "--seed", "-1"], "--seed=-1"),
+        (["library", "--threads", "0"], "--threads=0"),
+        (["library", "--load", "nowhere.pt"], "no such collection path library"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_status_2(capsys, argv, message):
@@ -55,3 +61,13 @@ def test_bench_writes_json(tmp_path, capsys):
     ]
     assert [row["agents"] for row in rows] == [2, 2, 1, 1]
     assert all(row["agent_steps_per_s"] > 0 for row in rows)
+
+
+def test_library_command_replays_a_saved_library_and_writes_json(tmp_path, capsys):
+    world = multipick.make_vec_env("collect", num_envs=2, seed=0, num_obstacles=0, min_obstacles=0).world
+    saved, report = CollectionPathLibrary.plan(world).save(tmp_path / "library.pt"), tmp_path / "library.json"
+    assert main(["library", "--episodes", "3", "--seed", "2", "--load", str(saved), "--json", str(report)]) == 0
+    out = capsys.readouterr().out
+    assert f"loaded from {saved}" in out and "planned from scratch" in out and "library (replays)" in out
+    result = json.loads(report.read_text())
+    assert result["episodes"] == 3 and result["scratch_ms"] > 0 and result["library_ms"] > 0
