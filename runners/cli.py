@@ -5,10 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from runners import bench, library, play
+from runners import bench, evaluate, export, library, play, train
 
 COMMANDS = {
+    "train": (train, "train the agents with PPO (rsl-rl), in one process or several rollout workers"),
     "play": (play, "run episodes and print their outcome and reward breakdown"),
+    "evaluate": (evaluate, "evaluate a trained policy on held-out scenes: success, collisions, steps, path, reward terms"),
+    "export": (export, "export a trained policy to TorchScript and ONNX for a robot computer"),
     "bench": (bench, "measure env-steps/s of the batched world and the PettingZoo loop"),
     "library": (library, "plan the collection path library once and measure the planning time it saves"),
 }
@@ -27,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     """Runs a subcommand; bad input ends with one line on stderr and exit status 2."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     if args.command is None:
         parser.print_help()
         return 2

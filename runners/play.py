@@ -13,6 +13,7 @@ import torch
 import multipick
 from multipick.env.vec_env import REWARD_TERMS
 from multipick.planners.scripted import ScriptedController
+from runners.episodes import run_episodes
 
 # Rows printed per agent before the summary (the summary covers every episode).
 SHOWN_EPISODES = 20
@@ -20,8 +21,9 @@ SHOWN_EPISODES = 20
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The command's options."""
-    parser.add_argument("--task", default="dual", help="task to play (default: dual)")
+    parser.add_argument("--task", default=None, help="task to play (default: the checkpoint's task, else dual)")
     policy = parser.add_mutually_exclusive_group()
+    policy.add_argument("--checkpoint", metavar="PATH", help="a trained policy: a model_<N>.pt file or a run folder")
     policy.add_argument("--random", action="store_true", help="act uniformly at random")
     policy.add_argument(
         "--scripted",
@@ -40,45 +42,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Plays the episodes and prints one line per episode and agent, then a summary."""
-    if not (args.random or args.scripted):
-        raise ValueError("play needs a policy: pass --random or --scripted")
+    if not (args.random or args.scripted or args.checkpoint):
+        raise ValueError("play needs a policy: pass --checkpoint PATH, --random or --scripted")
     if args.episodes < 1:
         raise ValueError(f"--episodes={args.episodes} must be >= 1")
     B = args.episodes
-    env = multipick.make_vec_env(args.task, num_envs=B, seed=args.seed, **parse_overrides(args.set))
+    task, overrides = args.task, parse_overrides(args.set)
+    policy = None
+    if args.checkpoint:
+        from multipick.training.checkpoint import Policy
+
+        policy = Policy.load(args.checkpoint)
+        task = policy.task if args.task is None else args.task
+        overrides = {**policy.overrides, **overrides}
+    task = task or "dual"
+    env = multipick.make_vec_env(task, num_envs=B, seed=args.seed, **overrides)
     env.autoreset = False  # each world plays one episode; finished worlds then stand still
-    controller = ScriptedController(env) if args.scripted else None
-    generator = torch.Generator().manual_seed(args.seed)
+    if policy is not None:
+        act = policy
+    elif args.scripted:
+        controller = ScriptedController(env)
+        act = lambda obs: controller.actions()  # noqa: E731
+    else:
+        generator = torch.Generator().manual_seed(args.seed)
+        act = lambda obs: {agent: torch.rand(B, env.action_dim, generator=generator) * 2 - 1 for agent in env.agents}  # noqa: E731
     start_points = env.world.joint_points[0].clone()
-    trail = [env.world.tool_point[0].clone()]
-    finished = torch.zeros(B, dtype=torch.bool)
-    stats: dict[str, dict[str, torch.Tensor]] = {}
-    while not bool(finished.all()):
-        if controller is not None:
-            actions = controller.actions()
-        else:
-            actions = {agent: torch.rand(B, env.action_dim, generator=generator) * 2 - 1 for agent in env.agents}
-        actions = {agent: torch.where(finished.unsqueeze(-1), 0.0, action) for agent, action in actions.items()}
-        _, _, _, _, infos = env.step(actions)
-        if not bool(finished[0]):
-            trail.append(env.world.tool_point[0].clone())
-        episode_info = infos[env.agents[0]].get("episode")
-        if episode_info is None:
-            continue
-        ending = episode_info["done"] & ~finished
-        for agent in env.agents:
-            info = infos[agent]["episode"]
-            table = stats.setdefault(agent, {key: torch.zeros(B, dtype=torch.float64) for key in info if key != "done"})
-            for key, value in info.items():
-                if key != "done":
-                    table[key] = torch.where(ending, value.to(torch.float64), table[key])
-        finished |= ending
+    results = run_episodes(env, act)
+    stats, outcome = results.stats, results.outcomes()
 
     # Table: one row per shown episode and agent, then the summary over all episodes
     header = f"{'episode':>7} {'agent':<10}{'outcome':<11}{'steps':>6}{'placed':>7}{'path m':>8}"
     print(header + "".join(f"{t:>10}" for t in REWARD_TERMS) + f"{'total':>10}")
-    outcome = ["success" if s else ("collision" if c else "timeout")
-               for s, c in zip(stats[env.agents[0]]["success"].tolist(), stats[env.agents[0]]["collided"].tolist())]  # fmt: skip
     for i in range(min(B, SHOWN_EPISODES)):
         for agent in env.agents:
             row = stats[agent]
@@ -92,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     share = {name: outcome.count(name) / B for name in ("success", "collision", "timeout")}
     first = stats[env.agents[0]]
     summary = (
-        f"{B} episodes of {args.task}: success {share['success']:.1%}, collision {share['collision']:.1%}, "
+        f"{B} episodes of {task}: success {share['success']:.1%}, collision {share['collision']:.1%}, "
         f"timeout {share['timeout']:.1%}, mean steps {first['steps'].mean().item():.1f}"
     )
     if env.world.collector is not None:
@@ -101,10 +95,10 @@ def run(args: argparse.Namespace) -> int:
     if args.svg:
         from runners.picture import side_view_svg, write_svg
 
-        policy = "scripted" if args.scripted else "random"
-        title = f"{args.task}: {policy} policy, episode 0, {outcome[0]} after {int(first['steps'][0])} steps"
+        name = "trained" if policy is not None else ("scripted" if args.scripted else "random")
+        title = f"{task}: {name} policy, episode 0, {outcome[0]} after {int(first['steps'][0])} steps"
         from_above = env.world.num_arms > 1  # two arms side by side read best from above
-        write_svg(args.svg, side_view_svg(env.world, 0, start_points, trail, title, from_above=from_above))
+        write_svg(args.svg, side_view_svg(env.world, 0, start_points, results.trail, title, from_above=from_above))
         print(f"wrote {args.svg}")
     return 0
 

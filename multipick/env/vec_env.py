@@ -95,7 +95,7 @@ class VecEnv:
         if seed is not None:
             self.world.reseed(ids, torch.arange(ids.numel(), device=self.device) + int(seed))
         self._reset_idx(ids)
-        return self._observations(), self._infos(None, None)
+        return self.observations(), self._infos(None, None)
 
     def _reset_idx(self, env_ids: torch.Tensor) -> None:
         """New scenes and fresh episode bookkeeping for the given worlds."""
@@ -182,14 +182,15 @@ class VecEnv:
         if self.autoreset and episode is not None:
             self._reset_idx(done.nonzero(as_tuple=True)[0])
 
-        observations = self._observations()
+        observations = self.observations()
         rewards = {agent: reward[:, i] for i, agent in enumerate(self.agents)}
         terminations = {agent: terminated for agent in self.agents}
         truncations = {agent: truncated for agent in self.agents}
         return observations, rewards, terminations, truncations, self._infos(step_terms, episode)
 
     # ------------------------------------------------------------------ outputs
-    def _observations(self) -> dict[str, torch.Tensor]:
+    def observations(self) -> dict[str, torch.Tensor]:
+        """Every agent's current observation ``(B, D)``."""
         targets = self.targets
         phase = self.task.phase(self.world, targets)
         progress = self.task.progress(self.world)

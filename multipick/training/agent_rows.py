@@ -1,0 +1,139 @@
+"""The batched environment as an rsl-rl ``VecEnv`` whose rows are (world, agent) pairs."""
+
+from __future__ import annotations
+
+import torch
+from rsl_rl.env import VecEnv as RslVecEnv
+from tensordict import TensorDict
+
+from multipick.env.vec_env import REWARD_TERMS, VecEnv
+
+
+class AgentRowsEnv(RslVecEnv):
+    """Every agent of every world is one row: row ``w * A + a`` is agent ``a`` of world ``w``.
+
+    Observation groups (a ``TensorDict`` of ``(B * A, ·)`` tensors):
+
+    - ``policy``: the agent's own observation; its ``role`` block tells a shared policy which arm
+      it drives.
+    - ``critic``: the agent's observation followed by the world's global state (both arms, every
+      obstacle, the task's progress), so one centralised critic values each agent (MAPPO).
+
+    A world that ends ends for all its agents: ``dones`` and ``extras["time_outs"]`` (truncations,
+    for bootstrapping) repeat per agent. ``extras["log"]``, on steps where episodes end, holds
+    per-episode values (success, collision, steps, bunches placed and every agent's summed reward
+    terms) that rsl-rl's logger averages into TensorBoard.
+
+    Args:
+        env: The batched multipick environment (with ``autoreset``).
+    """
+
+    def __init__(self, env: VecEnv):
+        if not env.autoreset:
+            raise ValueError("training needs an environment that resets finished worlds (autoreset=True)")
+        self.env = env
+        self.agents = env.agents
+        self.num_agents = len(env.agents)
+        self.num_worlds = env.num_envs
+        self.num_envs = env.num_envs * self.num_agents
+        self.num_actions = env.action_dim
+        self.max_episode_length = env.config.max_steps
+        self.device = env.device
+        self.cfg = env.config
+        self.episode_totals = EpisodeTotals(self.agents, self.device)
+        self._observations = self._collect_observations(env.observations())
+
+    # ------------------------------------------------------------------ rsl-rl interface
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        """Steps taken in each row's current episode ``(B * A,)``."""
+        return self.env.steps.repeat_interleave(self.num_agents)
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        raise ValueError("episode lengths are the worlds' own step counters; random initial lengths are not supported")
+
+    def get_observations(self) -> TensorDict:
+        """The current observation groups."""
+        return self._observations
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Steps every world with one row of actions per (world, agent).
+
+        Args:
+            actions: ``(B * A, n_joints)``; values outside [-1, 1] are clipped by the world.
+
+        Returns:
+            ``(observations, rewards (B * A,), dones (B * A,), extras)``.
+        """
+        per_world = actions.reshape(self.num_worlds, self.num_agents, self.num_actions)
+        obs, rewards, terminated, truncated, infos = self.env.step(
+            {agent: per_world[:, i] for i, agent in enumerate(self.agents)}
+        )
+        self._observations = self._collect_observations(obs)
+        reward_rows = torch.stack([rewards[agent] for agent in self.agents], dim=1).reshape(-1)
+        done_world = terminated[self.agents[0]] | truncated[self.agents[0]]
+        extras = {"time_outs": truncated[self.agents[0]].repeat_interleave(self.num_agents).float()}
+        if "episode" in infos[self.agents[0]]:
+            extras["log"] = self.episode_totals.add(infos)
+        return self._observations, reward_rows, done_world.repeat_interleave(self.num_agents).long(), extras
+
+    # ------------------------------------------------------------------ helpers
+    def _collect_observations(self, obs: dict[str, torch.Tensor]) -> TensorDict:
+        """Per-agent observations and the global state as ``(B * A, ·)`` groups."""
+        own = torch.stack([obs[agent] for agent in self.agents], dim=1)  # (B, A, D)
+        state = self.env.critic_state().unsqueeze(1).expand(-1, self.num_agents, -1)  # (B, A, Dc)
+        critic = torch.cat((own, state), dim=-1)
+        B = self.num_envs
+        return TensorDict(
+            {"policy": own.reshape(B, -1), "critic": critic.reshape(B, -1)}, batch_size=[B], device=self.device
+        )
+
+
+class EpisodeTotals:
+    """Counts of finished episodes and their summed reward terms, read out and cleared per iteration.
+
+    Args:
+        agents: Agent names, in row order.
+        device: Device of the counters.
+    """
+
+    def __init__(self, agents: tuple[str, ...], device: torch.device):
+        self.agents = agents
+        self.device = device
+        # counts: episodes, successes, collisions, steps, bunches placed, then per agent its summed reward
+        self.totals = torch.zeros(5 + len(agents), dtype=torch.float64, device=device)
+
+    def add(self, infos: dict) -> dict[str, torch.Tensor]:
+        """Adds the episodes ending this step; returns their per-episode values for rsl-rl's logger."""
+        first = infos[self.agents[0]]["episode"]
+        done = first["done"]
+        log = {
+            "Episode/success": first["success"][done].float(),
+            "Episode/collision": first["collided"][done].float(),
+            "Episode/steps": first["steps"][done].float(),
+            "Episode/bunches_placed": first["bunches_placed"][done].float(),
+        }
+        returns = []
+        for agent in self.agents:
+            episode = infos[agent]["episode"]
+            total = torch.zeros_like(log["Episode/success"])
+            for term in REWARD_TERMS:
+                value = episode[term][done]
+                log[f"Reward/{agent}/{term}"] = value
+                total = total + value
+            log[f"Reward/{agent}/total"] = total
+            log[f"Episode/{agent}_path_length"] = episode["path_length"][done]
+            returns.append(total.sum())
+        counts = torch.stack(
+            [done.sum(), log["Episode/success"].sum(), log["Episode/collision"].sum(), log["Episode/steps"].sum(),
+             log["Episode/bunches_placed"].sum(), *returns]
+        ).to(torch.float64)  # fmt: skip
+        self.totals += counts
+        return log
+
+    def pop(self) -> torch.Tensor:
+        """The totals since the last call ``(5 + A,)``, then cleared."""
+        totals = self.totals.clone()
+        self.totals.zero_()
+        return totals

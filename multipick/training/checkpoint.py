@@ -1,0 +1,149 @@
+"""Checkpoints: atomic writes, finding a run's latest one, and loading a policy for inference."""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+
+import torch
+from rsl_rl.utils import resolve_class
+from tensordict import TensorDict
+
+CHECKPOINT_PATTERN = re.compile(r"^model_(\d+)\.pt$")
+"""A run's checkpoints are ``model_<iterations done>.pt``."""
+
+
+def atomic_save(payload: dict, path: str | Path) -> None:
+    """Writes ``payload`` with ``torch.save`` so that ``path`` is either the old file or the whole new one.
+
+    The bytes go to a temporary file in the same folder, are flushed to disk, and the file is then
+    renamed over ``path``; a crash or a full disk leaves any earlier file at ``path`` untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            torch.save(payload, stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(text: str, path: str | Path) -> None:
+    """Writes a text file atomically (temporary file, flush, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def checkpoints(run_dir: str | Path) -> list[tuple[int, Path]]:
+    """A run's checkpoints as ``(iterations done, path)``, oldest first."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        return []
+    found = []
+    for path in run_dir.iterdir():
+        match = CHECKPOINT_PATTERN.match(path.name)
+        if match:
+            found.append((int(match.group(1)), path))
+    return sorted(found)
+
+
+def latest_checkpoint(run_dir: str | Path) -> Path | None:
+    """The checkpoint with the most iterations in ``run_dir``, or None."""
+    found = checkpoints(run_dir)
+    return found[-1][1] if found else None
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint file, or a run folder's latest checkpoint.
+
+    Raises:
+        ValueError: when there is no such file or the folder holds no checkpoint.
+    """
+    path = Path(path)
+    if path.is_dir():
+        latest = latest_checkpoint(path)
+        if latest is None:
+            raise ValueError(f"{path} holds no checkpoint (model_<N>.pt); pass a checkpoint file or a run folder")
+        return latest
+    if not path.is_file():
+        raise ValueError(f"checkpoint {str(path)!r} does not exist; pass a model_<N>.pt file or a run folder")
+    return path
+
+
+def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
+    """The saved dictionary of a multipick checkpoint.
+
+    Raises:
+        ValueError: for a missing, truncated or foreign file.
+    """
+    path = resolve_checkpoint(path)
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as error:  # torch raises many kinds for a damaged file
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise ValueError(f"{path} is not a readable checkpoint ({reason[:120]})") from None
+    infos = payload.get("infos") if isinstance(payload, dict) else None
+    if not isinstance(infos, dict) or "train_config" not in infos or "actor_state_dict" not in payload:
+        raise ValueError(f"{path} is not a multipick checkpoint (no training config or actor inside)")
+    payload["path"] = str(path)
+    return payload
+
+
+class Policy:
+    """A trained actor on plain tensors: per-agent observations in, deterministic actions out.
+
+    Args:
+        payload: A checkpoint as :func:`read_checkpoint` returns it.
+        device: Device of the network.
+    """
+
+    def __init__(self, payload: dict, device: str | torch.device = "cpu"):
+        infos = payload["infos"]
+        self.train_config: dict = infos["train_config"]
+        self.task: str = self.train_config["task"]
+        self.overrides: dict = dict(self.train_config["overrides"])
+        self.agents: tuple[str, ...] = tuple(infos["agents"])
+        self.iterations: int = int(payload["iter"])
+        self.path: str = payload.get("path", "")
+        self.device = torch.device(device)
+        rsl_cfg = infos["rsl_rl"]
+        dims = infos["dims"]
+        obs = TensorDict(
+            {"policy": torch.zeros(1, dims["policy"]), "critic": torch.zeros(1, dims["critic"])}, batch_size=[1]
+        )
+        actor_class, actor_cfg = resolve_class(rsl_cfg["actor"])
+        self.actor = actor_class(obs, rsl_cfg["obs_groups"], "actor", dims["actions"], **actor_cfg)
+        self.actor.load_state_dict(payload["actor_state_dict"])
+        self.actor.to(self.device).eval()
+
+    @classmethod
+    def load(cls, path: str | Path, device: str | torch.device = "cpu") -> Policy:
+        """The policy of a checkpoint file (or of a run folder's latest checkpoint)."""
+        return cls(read_checkpoint(path), device)
+
+    @torch.inference_mode()
+    def __call__(self, observations: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Deterministic actions ``(B, n_joints)`` per agent for observations ``(B, D)`` per agent."""
+        if set(observations) != set(self.agents):
+            raise ValueError(f"the policy was trained for agents {self.agents}, got {tuple(observations)}")
+        rows = torch.cat([observations[agent] for agent in self.agents], dim=0).to(self.device)
+        actions = self.actor(TensorDict({"policy": rows}, batch_size=[rows.shape[0]]))
+        per_agent = actions.clamp(-1.0, 1.0).chunk(len(self.agents), dim=0)
+        return dict(zip(self.agents, per_agent))

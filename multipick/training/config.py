@@ -1,0 +1,125 @@
+"""Training configuration: one dataclass, every field a command-line option of ``multipick train``."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from multipick.configuration import check_choice, check_range
+
+POLICIES = ("shared", "per-role")
+"""One policy for every agent (with a role input), or one policy network per role."""
+
+
+@dataclass
+class TrainConfig:
+    """A training run: the task, the workers, the budget and PPO's settings."""
+
+    task: str = "dual"
+    """Task to train (see ``tasks.TASKS``)."""
+    overrides: dict = field(default_factory=dict)
+    """Task config fields set by name, as ``make_env`` takes them."""
+    envs_per_worker: int = 2048
+    """Worlds each rollout worker steps at once."""
+    iterations: int | None = None
+    """PPO iterations (collect, then update); None runs until ``minutes`` are spent."""
+    minutes: float | None = 15.0
+    """Wall-clock budget; training stops after the iteration that crosses it (None: no limit)."""
+    seed: int = 1
+    """Run seed: worker ``r`` seeds its worlds with ``seed * 1_000_003 + r * envs_per_worker`` and its torch RNG with ``seed + r``."""
+    device: str = "cpu"
+    """Torch device of the worlds and the networks ('cuda' gives each worker ``cuda:<local rank>``)."""
+    compile_env: bool = True
+    """Fuse the world's step with ``torch.compile``."""
+    policy: str = "shared"
+    """'shared': one policy for every agent, a role input telling them apart; 'per-role': one network per role."""
+    steps_per_env: int = 32
+    """Steps each world takes per iteration before the update."""
+    hidden_dims: tuple[int, ...] = (128, 128)
+    """Hidden layer sizes of the actor and of the critic."""
+    activation: str = "elu"
+    """Activation of the hidden layers."""
+    init_std: float = 1.0
+    """Initial standard deviation of the Gaussian actions (actions span [-1, 1])."""
+    learning_rate: float = 1e-3
+    """Adam's initial learning rate (adapted to ``desired_kl``)."""
+    learning_epochs: int = 4
+    """Passes over each rollout per update."""
+    mini_batches: int = 4
+    """Mini-batches per pass."""
+    gamma: float = 0.99
+    """Discount factor."""
+    lam: float = 0.95
+    """GAE lambda."""
+    clip_param: float = 0.2
+    """PPO's ratio clip."""
+    entropy_coef: float = 0.005
+    """Entropy bonus weight."""
+    value_loss_coef: float = 1.0
+    """Value loss weight."""
+    desired_kl: float = 0.01
+    """Target KL of the adaptive learning-rate schedule."""
+    max_grad_norm: float = 1.0
+    """Gradient norm clip."""
+    save_interval: int = 25
+    """Iterations between checkpoints (one is always written at the end)."""
+    log_root: str = "logs"
+    """Folder that holds the run folders."""
+    run_name: str | None = None
+    """Run folder name under ``log_root``; a time stamp with the task when None."""
+
+    def validate(self) -> None:
+        """Raises ``ValueError`` naming the first bad field."""
+        check_choice("policy", self.policy, POLICIES)
+        check_range("envs_per_worker", self.envs_per_worker, 1)
+        check_range("steps_per_env", self.steps_per_env, 1)
+        check_range("learning_epochs", self.learning_epochs, 1)
+        check_range("mini_batches", self.mini_batches, 1)
+        check_range("save_interval", self.save_interval, 1)
+        check_range("learning_rate", self.learning_rate, 0.0, open_low=True)
+        check_range("init_std", self.init_std, 0.0, open_low=True)
+        check_range("gamma", self.gamma, 0.0, 1.0)
+        check_range("lam", self.lam, 0.0, 1.0)
+        if self.iterations is not None:
+            check_range("iterations", self.iterations, 1)
+        if self.minutes is not None:
+            check_range("minutes", self.minutes, 0.0, open_low=True)
+        if self.iterations is None and self.minutes is None:
+            raise ValueError("iterations and minutes are both unset; give at least one budget")
+        if not self.hidden_dims or min(self.hidden_dims) < 1:
+            raise ValueError(f"hidden_dims={self.hidden_dims!r} must be one or more positive layer sizes")
+
+    def rsl_rl(self) -> dict:
+        """The ``train_cfg`` dictionary of rsl-rl's ``OnPolicyRunner`` for this run."""
+        model = "multipick.training.models:PerRoleMLPModel" if self.policy == "per-role" else "MLPModel"
+        common = {"hidden_dims": list(self.hidden_dims), "activation": self.activation, "obs_normalization": True}
+        return {
+            "num_steps_per_env": self.steps_per_env,
+            "save_interval": self.save_interval,
+            "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+            "actor": {
+                "class_name": model,
+                **common,
+                "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": self.init_std, "std_type": "log"},
+            },
+            "critic": {"class_name": model, **common},
+            "algorithm": {
+                "class_name": "PPO",
+                "num_learning_epochs": self.learning_epochs,
+                "num_mini_batches": self.mini_batches,
+                "clip_param": self.clip_param,
+                "gamma": self.gamma,
+                "lam": self.lam,
+                "value_loss_coef": self.value_loss_coef,
+                "entropy_coef": self.entropy_coef,
+                "learning_rate": self.learning_rate,
+                "max_grad_norm": self.max_grad_norm,
+                "schedule": "adaptive",
+                "desired_kl": self.desired_kl,
+            },
+            "check_for_nan": True,
+            "logger": "tensorboard",
+        }
+
+    def as_dict(self) -> dict:
+        """Plain values, as written to the run's ``config.json``."""
+        return asdict(self)

@@ -1,0 +1,124 @@
+"""A policy per role: rsl-rl's MLP model with one network per role, chosen by the role input."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from rsl_rl.models import MLPModel
+from rsl_rl.modules import MLP
+from tensordict import TensorDict
+from torch import nn
+
+
+class RoleNetworks(nn.Module):
+    """One MLP per role; a row's output is its role's network applied to its (normalised) input.
+
+    The input is the normalised observation followed by the raw one-hot role ``(N, D + R)``; the
+    one-hot weights the role networks' outputs, so exactly one network answers for each row and
+    only that network receives its gradient.
+
+    Args:
+        input_dim: Observation length ``D``.
+        output_dim: Output length.
+        hidden_dims: Hidden layer sizes of each network.
+        activation: Activation name, as rsl-rl's ``MLP`` takes it.
+        num_roles: Number of roles ``R``.
+    """
+
+    def __init__(self, input_dim: int, output_dim: int, hidden_dims, activation: str, num_roles: int):
+        super().__init__()
+        self.input_dim = input_dim
+        self.networks = nn.ModuleList(MLP(input_dim, output_dim, hidden_dims, activation) for _ in range(num_roles))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        obs, role = x[:, : self.input_dim], x[:, self.input_dim :]  # (N, D), (N, R)
+        outputs = torch.stack([network(obs) for network in self.networks], dim=1)  # (N, R, out)
+        return (outputs * role.unsqueeze(-1)).sum(dim=1)
+
+
+class PerRoleMLPModel(MLPModel):
+    """rsl-rl's ``MLPModel`` with a separate network for each role (independent policies per role).
+
+    The observation normaliser is shared; the role is read from the raw observation's one-hot
+    ``role`` block at ``role_columns``.
+
+    Args:
+        obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
+            distribution_cfg: as rsl-rl's ``MLPModel``.
+        role_columns: ``(start, stop)`` of the one-hot role block in the model's input.
+    """
+
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        hidden_dims=(256, 256, 256),
+        activation: str = "elu",
+        obs_normalization: bool = False,
+        distribution_cfg: dict | None = None,
+        role_columns: tuple[int, int] = (0, 1),
+    ) -> None:
+        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg)
+        self.role_columns = (int(role_columns[0]), int(role_columns[1]))
+        out_dim = self.distribution.input_dim if self.distribution is not None else output_dim
+        num_roles = self.role_columns[1] - self.role_columns[0]
+        self.mlp = RoleNetworks(self.obs_dim, out_dim, hidden_dims, activation, num_roles)
+        if self.distribution is not None:
+            for network in self.mlp.networks:
+                self.distribution.init_mlp_weights(network)
+
+    def get_latent(self, obs: TensorDict, masks=None, hidden_state=None) -> torch.Tensor:
+        """The normalised observation with the raw one-hot role appended ``(N, D + R)``."""
+        raw = torch.cat([obs[group] for group in self.obs_groups], dim=-1)
+        start, stop = self.role_columns
+        return torch.cat((self.obs_normalizer(raw), raw[:, start:stop]), dim=-1)
+
+    def as_jit(self) -> nn.Module:
+        """A TorchScript-friendly deterministic copy (raw observation in, actions out)."""
+        return ExportedRolePolicy(self)
+
+    def as_onnx(self, verbose: bool) -> nn.Module:
+        """An ONNX-export-friendly deterministic copy (raw observation in, actions out)."""
+        return ExportedRolePolicy(self)
+
+
+class ExportedRolePolicy(nn.Module):
+    """The deterministic per-role policy on a plain ``(N, D)`` observation tensor, for export."""
+
+    is_recurrent: bool = False
+
+    def __init__(self, model: PerRoleMLPModel):
+        super().__init__()
+        self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
+        self.mlp = copy.deepcopy(model.mlp)
+        self.role_start, self.role_stop = model.role_columns
+        self.input_size = model.obs_dim
+        if model.distribution is not None:
+            self.deterministic_output = model.distribution.as_deterministic_output_module()
+        else:
+            self.deterministic_output = nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        latent = torch.cat((self.obs_normalizer(x), x[:, self.role_start : self.role_stop]), dim=-1)
+        return self.deterministic_output(self.mlp(latent))
+
+    @torch.jit.export
+    def reset(self) -> None:
+        """No recurrent state to reset."""
+
+    def get_dummy_inputs(self) -> tuple[torch.Tensor]:
+        """An input of the right shape for ONNX tracing."""
+        return (torch.zeros(1, self.input_size),)
+
+    @property
+    def input_names(self) -> list[str]:
+        """ONNX input names."""
+        return ["obs"]
+
+    @property
+    def output_names(self) -> list[str]:
+        """ONNX output names."""
+        return ["actions"]

@@ -1,0 +1,105 @@
+"""What a training run shows and hears: the progress line, the per-iteration figures, Ctrl-C."""
+
+from __future__ import annotations
+
+import datetime
+import math
+import signal
+import sys
+import time
+
+import torch
+
+
+def iteration_stats(totals: torch.Tensor, agents: tuple[str, ...], env_steps_per_second: float) -> dict:
+    """The progress figures of one iteration from the summed episode totals of every worker."""
+    episodes = float(totals[0])
+    per = 1.0 / episodes if episodes > 0 else math.nan
+    stats = {
+        "episodes": int(episodes),
+        "success_rate": float(totals[1]) * per,
+        "collision_rate": float(totals[2]) * per,
+        "mean_steps": float(totals[3]) * per,
+        "bunches_placed": float(totals[4]) * per,
+        "env_steps_per_second": env_steps_per_second,
+    }
+    stats["reward"] = {agent: float(totals[5 + i]) * per for i, agent in enumerate(agents)}
+    return stats
+
+
+class StopRequest:
+    """Turns the first Ctrl-C (SIGINT) or SIGTERM into a request to stop after this iteration.
+
+    A second signal interrupts at once (the last checkpoint stays intact, written atomically).
+    """
+
+    def __init__(self):
+        self.requested = False
+        self._previous = {}
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\nstopping after this iteration (checkpoint follows); press Ctrl-C again to quit at once",
+              file=sys.stderr, flush=True)  # fmt: skip
+
+    def __enter__(self):
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._previous[signum] = signal.signal(signum, self._handle)
+            except ValueError:  # not the main thread: signals stay as they are
+                pass
+        return self
+
+    def __exit__(self, *exc):
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        return False
+
+
+class Progress:
+    """One progress line per iteration: success, reward per agent, env-steps/s, time left.
+
+    On a terminal the line is redrawn in place; otherwise one line is printed every ``every``
+    iterations and at the end.
+    """
+
+    def __init__(self, stream=None, every: int = 10):
+        self.stream = stream or sys.stdout
+        self.every = every
+        self.interactive = self.stream.isatty()
+        self.started = time.monotonic()
+        self.shown = 0
+
+    def update(self, record: dict, last: int | None, deadline: float | None) -> None:
+        """Shows one iteration's record (iterations done, seconds, rates, rewards) and the budget left."""
+        now = time.monotonic()
+        iteration, elapsed, stats = record["iteration"], now - self.started, record
+        self.shown += 1
+        left = []
+        if deadline is not None:
+            left.append(max(0.0, deadline - now))
+        if last is not None:
+            left.append(elapsed / self.shown * max(0, last - iteration))
+        remaining = _clock(min(left)) if left else "?"
+        rewards = " ".join(f"{agent} {value:+.2f}" for agent, value in stats["reward"].items())
+        total = "" if last is None else f"/{last}"
+        line = (
+            f"it {iteration}{total} {_clock(elapsed)} | success {stats['success_rate']:6.1%} "
+            f"collision {stats['collision_rate']:6.1%} | reward {rewards} | "
+            f"{stats['env_steps_per_second']:,.0f} env-steps/s | {remaining} left"
+        )
+        if self.interactive:
+            print("\r" + line.ljust(120), end="", file=self.stream, flush=True)
+        elif iteration % self.every == 0 or iteration == 1:
+            print(line, file=self.stream, flush=True)
+
+    def close(self) -> None:
+        """Ends the line in place on a terminal."""
+        if self.interactive:
+            print(file=self.stream, flush=True)
+
+
+def _clock(seconds: float) -> str:
+    return str(datetime.timedelta(seconds=int(seconds)))

@@ -1,0 +1,98 @@
+"""One training run, as every worker runs it: build the worlds and the runner, resume, train, summarise."""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+
+import multipick
+from multipick.training.agent_rows import AgentRowsEnv
+from multipick.training.checkpoint import atomic_write_text, latest_checkpoint
+from multipick.training.config import TrainConfig
+from multipick.training.progress import Progress
+from multipick.training.runner import MultipickRunner
+from multipick.training.workers import Workers
+
+TRAINING_SEED_BASE = 1_000_000_000
+"""Training worlds have seeds from here up, so evaluation seeds below it are never seen in training."""
+
+
+def world_seed(config: TrainConfig, rank: int) -> int:
+    """Seed of the first world of worker ``rank`` (its worlds follow consecutively)."""
+    return TRAINING_SEED_BASE + config.seed * 1_000_000 + rank * config.envs_per_worker
+
+
+def run_training(config: TrainConfig, resume: str | Path | None = None, quiet: bool = False) -> dict:
+    """Trains one worker's share of a run; every worker of a distributed run calls it.
+
+    Args:
+        config: The run (its ``run_name`` must be set for a distributed run so all workers agree).
+        resume: A run folder to continue from its latest checkpoint.
+        quiet: No progress line.
+
+    Returns:
+        The summary of :meth:`MultipickRunner.train` plus ``run_dir``.
+    """
+    config.validate()
+    workers = Workers()
+    device = workers.device(config.device)
+    if torch.device(device).type == "cpu" and workers.distributed:
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // int(os.environ.get("LOCAL_WORLD_SIZE", "1"))))
+    workers.start(device)
+    torch.manual_seed(config.seed + workers.rank)
+    run_dir = Path(resume) if resume is not None else Path(config.log_root) / (config.run_name or default_run_name(config))
+    checkpoint = latest_checkpoint(run_dir) if resume is not None else None
+    if resume is not None and checkpoint is None:
+        raise ValueError(f"{run_dir} holds no checkpoint to resume from")
+
+    vec = multipick.make_vec_env(
+        config.task, num_envs=config.envs_per_worker, device=device, seed=world_seed(config, workers.rank),
+        compile=config.compile_env, **config.overrides,
+    )  # fmt: skip
+    env = AgentRowsEnv(vec)
+    train_cfg = config.rsl_rl()
+    if config.policy == "per-role":
+        start, stop = dict((name, (a, b)) for name, a, b in vec.observer.agent_layout())["role"]
+        for model in ("actor", "critic"):
+            train_cfg[model]["role_columns"] = [start, stop]
+    run_info = {
+        "train_config": config.as_dict(),
+        "agents": list(vec.agents),
+        "dims": {"policy": vec.observation_dim, "critic": vec.observation_dim + vec.critic_dim, "actions": vec.action_dim},
+        "rsl_rl": {key: train_cfg[key] for key in ("actor", "critic", "obs_groups", "algorithm")},
+        "multipick_version": multipick.__version__,
+    }
+    if workers.rank == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(json.dumps(config.as_dict(), indent=2, default=str) + "\n", run_dir / "config.json")
+    runner = MultipickRunner(env, train_cfg, workers, str(run_dir), device, run_info)
+    run_info["rsl_rl"]["obs_groups"] = runner.cfg["obs_groups"]
+    if checkpoint is not None:
+        runner.load_checkpoint(checkpoint)
+    progress = Progress() if workers.rank == 0 and not quiet else None
+    try:
+        summary = runner.train(config.iterations, config.minutes, progress)
+    finally:
+        if progress is not None:
+            progress.close()
+    summary["run_dir"] = str(run_dir)
+    if workers.rank == 0:
+        history_path = run_dir / "progress.json"
+        earlier = json.loads(history_path.read_text()) if checkpoint is not None and history_path.is_file() else []
+        atomic_write_text(json.dumps(earlier + summary["history"], indent=1) + "\n", history_path)
+        brief = {key: value for key, value in summary.items() if key != "history"}
+        atomic_write_text(json.dumps(brief, indent=2) + "\n", run_dir / "summary.json")
+    if workers.distributed:
+        dist.barrier()
+        dist.destroy_process_group()
+    return summary
+
+
+def default_run_name(config: TrainConfig) -> str:
+    """``<task>-<date>-<time>``, e.g. ``dual-20261213-114501``."""
+    return f"{config.task}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}"

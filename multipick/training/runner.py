@@ -1,0 +1,205 @@
+"""PPO training of the multipick agents: rsl-rl's ``OnPolicyRunner`` on CPU or GPU workers.
+
+Each rollout worker is one ``torch.distributed`` process (``gloo`` on CPU, ``nccl`` on CUDA) that
+steps its own seeded batch of worlds and holds a replica of the policy; rsl-rl's PPO averages the
+gradients of every mini-batch over the workers, so the replicas stay identical. Rank 0 writes the
+checkpoints (atomically), TensorBoard logs and the progress line.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import time
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from rsl_rl.runners import OnPolicyRunner
+
+from multipick.training.agent_rows import AgentRowsEnv
+from multipick.training.checkpoint import atomic_save, read_checkpoint
+from multipick.training.progress import Progress, StopRequest, iteration_stats
+from multipick.training.workers import Workers
+
+
+class MultipickRunner(OnPolicyRunner):
+    """rsl-rl's on-policy runner with CPU (``gloo``) workers and multipick's run bookkeeping.
+
+    Args:
+        env: The (world, agent)-row environment.
+        train_cfg: rsl-rl's configuration dictionary.
+        workers: This process's place among the workers (its process group already started).
+        log_dir: The run folder (written by rank 0 only).
+        device: This worker's device.
+        run_info: What a checkpoint records besides the networks (configs, agents, dimensions).
+    """
+
+    def __init__(self, env: AgentRowsEnv, train_cfg: dict, workers: Workers, log_dir: str, device: str, run_info: dict):
+        self.workers = workers
+        self.run_info = run_info
+        self.log_file = None
+        if workers.rank == 0:
+            Path(log_dir).mkdir(parents=True, exist_ok=True)
+            self.log_file = open(Path(log_dir) / "train.log", "a", encoding="utf-8")  # noqa: SIM115
+        with self._quiet():
+            super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+
+    # ------------------------------------------------------------------ distributed set-up
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's multi-worker configuration, for CPU workers as well as CUDA ones."""
+        self.gpu_world_size = self.workers.world_size
+        self.is_distributed = self.workers.distributed
+        self.gpu_local_rank = self.workers.local_rank
+        self.gpu_global_rank = self.workers.rank
+        if not self.is_distributed:
+            self.cfg["multi_gpu"] = None
+            return
+        self.cfg["multi_gpu"] = {
+            "global_rank": self.workers.rank,
+            "local_rank": self.workers.local_rank,
+            "world_size": self.workers.world_size,
+        }
+        self.workers.start(self.device)
+
+    # ------------------------------------------------------------------ checkpoints
+    def save(self, path: str, infos: dict | None = None) -> None:
+        """Writes a checkpoint atomically: the networks, optimiser, normaliser statistics and run info."""
+        payload = self.alg.save()
+        payload["iter"] = self.current_learning_iteration
+        payload["infos"] = {**self.run_info, **(infos or {})}
+        atomic_save(payload, path)
+
+    def load_checkpoint(self, path: str | Path) -> int:
+        """Restores networks, optimiser and iteration count; returns the iterations done."""
+        payload = read_checkpoint(path, map_location=self.device)
+        self.alg.load(payload, None, strict=True)
+        self.current_learning_iteration = int(payload["iter"])
+        return self.current_learning_iteration
+
+    def parameters_identical(self) -> bool:
+        """Whether every worker holds exactly the same networks and normaliser statistics."""
+        state = [self.alg.actor.state_dict(), self.alg.critic.state_dict()]
+        flat = torch.cat([t.detach().reshape(-1).double() for s in state for t in s.values()])
+        if not self.workers.distributed:
+            return True
+        gathered = [torch.empty_like(flat) for _ in range(self.workers.world_size)]
+        dist.all_gather(gathered, flat)
+        return all(torch.equal(gathered[0], other) for other in gathered[1:])
+
+    # ------------------------------------------------------------------ the training loop
+    def train(self, iterations: int | None, minutes: float | None, progress: Progress | None) -> dict:
+        """Collects and updates until the budget is spent or a stop is requested.
+
+        Args:
+            iterations: Iterations to run now (None: until ``minutes``).
+            minutes: Wall-clock budget (None: until ``iterations``).
+            progress: The progress line (rank 0), or None.
+
+        Returns:
+            Summary: iterations done, the last success rate, the last checkpoint, whether stopped early.
+        """
+        cfg, env, alg = self.cfg, self.env, self.alg
+        stop = StopRequest()
+        started = time.monotonic()
+        deadline = None if minutes is None else started + 60.0 * minutes
+        first = self.current_learning_iteration
+        last = None if iterations is None else first + iterations
+        obs = env.get_observations().to(self.device)
+        alg.train_mode()
+        if self.is_distributed:
+            alg.broadcast_parameters()
+        with self._quiet():
+            self.logger.init_logging_writer()
+        summary = {"success_rate": math.nan, "stopped": False, "checkpoint": None}
+        history: list[dict] = []
+        env.episode_totals.pop()
+        with stop:
+            while last is None or self.current_learning_iteration < last:
+                # Rollout
+                tic = time.monotonic()
+                with torch.inference_mode():
+                    for _ in range(cfg["num_steps_per_env"]):
+                        actions = alg.act(obs)
+                        obs, rewards, dones, extras = env.step(actions.to(env.device))
+                        obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
+                        alg.process_env_step(obs, rewards, dones, extras)
+                        self.logger.process_env_step(rewards, dones, extras, None)
+                    collect_time = time.monotonic() - tic
+                    tic = time.monotonic()
+                    alg.compute_returns(obs)
+
+                # Update (gradients averaged over the workers inside rsl-rl's PPO)
+                losses = alg.update()
+                learn_time = time.monotonic() - tic
+                it = self.current_learning_iteration
+                self.current_learning_iteration = it + 1
+
+                # Log: TensorBoard and train.log as rsl-rl writes them, then the progress line
+                with self._quiet():
+                    self.logger.log(
+                        it=it, start_it=first, total_it=last if last is not None else it + 1, collect_time=collect_time,
+                        learn_time=learn_time, loss_dict=losses, learning_rate=alg.learning_rate,
+                        action_std=alg.get_policy().output_std, rnd_weight=None,
+                    )  # fmt: skip
+                totals = self.workers.sum(env.episode_totals.pop().to(self.device)).cpu()
+                worlds_stepped = cfg["num_steps_per_env"] * env.num_worlds * self.workers.world_size
+                stats = iteration_stats(totals, env.agents, worlds_stepped / (collect_time + learn_time))
+                if stats["episodes"] > 0:
+                    summary["success_rate"] = stats["success_rate"]
+                if self.logger.writer is not None:
+                    self.logger.writer.add_scalar("Perf/env_steps_per_second", stats["env_steps_per_second"], it)
+                    self.logger.writer.add_scalar("Train/success_rate", stats["success_rate"], it)
+                    self.logger.writer.add_scalar("Train/success_rate_vs_seconds", stats["success_rate"],
+                                                  int(time.monotonic() - started))  # fmt: skip
+                record = {"iteration": self.current_learning_iteration, "seconds": time.monotonic() - started,
+                          **stats, "losses": dict(losses), "learning_rate": alg.learning_rate}  # fmt: skip
+                history.append(record)
+                if progress is not None:
+                    progress.update(record, last, deadline)
+
+                # Stop together: budget spent or a signal on any worker
+                out_of_time = deadline is not None and time.monotonic() >= deadline
+                if self.workers.any(stop.requested or out_of_time, self.device):
+                    summary["stopped"] = stop.requested
+                    break
+                if self.current_learning_iteration % cfg["save_interval"] == 0:
+                    summary["checkpoint"] = self._checkpoint()
+        summary["checkpoint"] = self._checkpoint()
+        summary["iterations"] = self.current_learning_iteration
+        summary["seconds"] = time.monotonic() - started
+        summary["history"] = history
+        if self.logger.writer is not None:
+            self.logger.writer.flush()
+            self.logger.writer.close()
+        if self.log_file is not None:
+            self.log_file.close()
+            self.log_file = None
+        return summary
+
+    def _checkpoint(self) -> str | None:
+        """Checks the workers agree, then rank 0 writes ``model_<iterations done>.pt``."""
+        identical = self.parameters_identical()
+        if not identical:
+            raise RuntimeError("the workers' policy replicas differ after an update; gradients were not averaged")
+        if self.workers.rank != 0:
+            return None
+        path = Path(self.logger.log_dir) / f"model_{self.current_learning_iteration}.pt"
+        self.save(str(path), {"workers_identical": identical, "workers": self.workers.world_size})
+        return str(path)
+
+    @contextlib.contextmanager
+    def _quiet(self):
+        """Sends rsl-rl's own printing to the run's ``train.log`` (rank 0) or nowhere."""
+        target = self.log_file if self.log_file is not None else open(os.devnull, "w")  # noqa: SIM115
+        try:
+            with contextlib.redirect_stdout(target):
+                yield
+        finally:
+            if target is not self.log_file:
+                target.close()
+            else:
+                target.flush()
+
+

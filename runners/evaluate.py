@@ -1,0 +1,116 @@
+"""``multipick evaluate``: a trained policy on ``--episodes`` scenes drawn from ``--seed``, deterministic actions.
+
+Episode ``i`` is the first episode of world ``seed + i``, the same scene ``multipick.make_env(task,
+seed=seed + i)`` shows. Training draws its worlds from seeds of 1,000,000,000 and up, so any
+smaller evaluation seed gives scenes never used in training.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+import multipick
+from multipick.env.vec_env import REWARD_TERMS
+from multipick.training.checkpoint import Policy
+from multipick.training.run import TRAINING_SEED_BASE
+from runners.episodes import run_episodes
+from runners.play import parse_overrides
+
+# Worlds stepped at once; more episodes run in several batches.
+BATCH = 1024
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The command's options."""
+    parser.add_argument("--checkpoint", required=True, metavar="PATH", help="a model_<N>.pt file or a run folder (its latest)")
+    parser.add_argument("--episodes", type=int, default=1000, help="scenes to evaluate on (default: 1000)")
+    parser.add_argument("--seed", type=int, default=7, help="seed of the scenes (default: 7)")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE", help="override a task field of the checkpoint's task"
+    )
+    parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    parser.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluates and prints the table."""
+    if args.episodes < 1:
+        raise ValueError(f"--episodes={args.episodes} must be >= 1")
+    if not 0 <= args.seed or args.seed + args.episodes > TRAINING_SEED_BASE:
+        raise ValueError(f"--seed={args.seed} must be >= 0 with seed + episodes <= {TRAINING_SEED_BASE} (training's seeds)")
+    policy = Policy.load(args.checkpoint, device=args.device)
+    result = evaluate(policy, args.episodes, args.seed, parse_overrides(args.set), args.device)
+    print(format_table(result))
+    if args.json:
+        from runners.bench import write_json
+
+        write_json(args.json, result)
+    return 0
+
+
+def evaluate(policy: Policy, episodes: int, seed: int, overrides: dict | None = None, device: str = "cpu") -> dict:
+    """The policy's success rate, collision rate, mean steps, path length, reward terms and decision time.
+
+    Args:
+        policy: The trained policy.
+        episodes: Scenes to play.
+        seed: Episode ``i`` is world ``seed + i``'s first episode.
+        overrides: Task fields changed from the checkpoint's.
+        device: Torch device of the worlds.
+    """
+    overrides = {**policy.overrides, **(overrides or {})}
+    parts = []
+    for first in range(0, episodes, BATCH):
+        count = min(BATCH, episodes - first)
+        env = multipick.make_vec_env(policy.task, num_envs=count, seed=seed + first, device=device, **overrides)
+        env.autoreset = False
+        parts.append(run_episodes(env, policy))
+    result = _merge([part.summary(policy.agents) for part in parts], [part.num_episodes for part in parts])
+    result.update(checkpoint=policy.path, iterations=policy.iterations, task=policy.task, seed=seed, overrides=overrides)
+    return result
+
+
+def _merge(summaries: list[dict], counts: list[int]) -> dict:
+    """Episode-weighted means of per-batch summaries."""
+    weights = torch.tensor(counts, dtype=torch.float64) / sum(counts)
+
+    def mean(pick):
+        return float(sum(w * pick(s) for w, s in zip(weights.tolist(), summaries)))
+
+    merged = {"episodes": sum(counts)}
+    for key in ("success_rate", "collision_rate", "timeout_rate", "mean_steps", "bunches_placed", "decision_ms_per_step"):
+        merged[key] = mean(lambda s, key=key: s[key])
+    merged["agents"] = {}
+    for agent in summaries[0]["agents"]:
+        terms = {term: mean(lambda s, t=term: s["agents"][agent]["terms"][t]) for term in REWARD_TERMS}
+        merged["agents"][agent] = {
+            "path_length_m": mean(lambda s: s["agents"][agent]["path_length_m"]),
+            "reward": sum(terms.values()),
+            "terms": terms,
+        }
+    return merged
+
+
+def format_table(result: dict) -> str:
+    """The evaluation as printed: the outcome rates, then one row per agent of its mean summed terms."""
+    lines = [
+        f"{result['task']} policy {Path(result['checkpoint']).name} ({result['iterations']} iterations) on "
+        f"{result['episodes']} scenes from seed {result['seed']}",
+        f"  success {result['success_rate']:.1%}   collision {result['collision_rate']:.1%}   "
+        f"timeout {result['timeout_rate']:.1%}   mean steps {result['mean_steps']:.1f}   "
+        f"decision {result['decision_ms_per_step']:.3f} ms/step",
+    ]
+    if "collector" in result["agents"]:
+        lines[-1] += f"   bunches placed {result['bunches_placed']:.2f}"
+    header = f"  {'agent':<10}{'path m':>8}" + "".join(f"{t:>10}" for t in REWARD_TERMS) + f"{'total':>10}"
+    lines.append(header)
+    for agent, row in result["agents"].items():
+        values = [row["terms"][t] for t in REWARD_TERMS]
+        lines.append(
+            f"  {agent:<10}{row['path_length_m']:>8.3f}" + "".join(f"{v:>10.3f}" for v in values) + f"{row['reward']:>10.3f}"
+        )
+    return "\n".join(lines)
+

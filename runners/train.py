@@ -1,0 +1,204 @@
+"""``multipick train``: PPO on a task with ``--workers`` rollout processes, logs under ``logs/<run>/``.
+
+With ``--workers 1`` (the default) training runs in this process. With more, this process becomes
+``torch.distributed.run``'s launcher (the ``torchrun`` machinery) and starts one worker per rank;
+each worker runs this same command. For several machines, run the command on each with
+``--nnodes``, ``--node-rank``, ``--master-addr`` and ``--master-port``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+from multipick.training.checkpoint import atomic_write_text
+from multipick.training.config import POLICIES, TrainConfig
+from runners.play import parse_overrides
+
+DEFAULTS = TrainConfig()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The command's options."""
+    parser.add_argument("--task", default=None, help=f"task to train (default: {DEFAULTS.task})")
+    parser.add_argument("--workers", type=int, default=1, help="rollout worker processes on this machine (default: 1)")
+    parser.add_argument(
+        "--envs-per-worker", type=int, default=None, help=f"worlds per worker (default: {DEFAULTS.envs_per_worker})"
+    )
+    parser.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: until --minutes)")
+    parser.add_argument(
+        "--minutes", type=float, default=None, help=f"wall-clock budget in minutes (default: {DEFAULTS.minutes:g})"
+    )
+    parser.add_argument("--seed", type=int, default=None, help=f"run seed (default: {DEFAULTS.seed})")
+    parser.add_argument("--device", default=None, help="torch device of worlds and networks (default: cpu)")
+    parser.add_argument("--policy", choices=POLICIES, default=None, help="one shared policy, or one per role (default: shared)")
+    parser.add_argument("--run", metavar="NAME", default=None, help="run folder name under --log-root (default: task and time)")
+    parser.add_argument("--log-root", default=None, help=f"folder of the run folders (default: {DEFAULTS.log_root})")
+    parser.add_argument(
+        "--resume", nargs="?", const="latest", default=None, metavar="RUN",
+        help="continue a run (a folder, or a name under --log-root) from its latest checkpoint; alone: the newest run",
+    )  # fmt: skip
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE", help="override a task field, e.g. --set num_obstacles=4"
+    )
+    parser.add_argument(
+        "--train", action="append", default=[], metavar="FIELD=VALUE",
+        help="override a training field, e.g. --train steps_per_env=24 (fields: see TrainConfig)",
+    )  # fmt: skip
+    parser.add_argument("--eager", action="store_true", help="step the worlds without torch.compile")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument("--worker-launch", default=None, help=argparse.SUPPRESS)  # set by the launcher for its workers
+    group = parser.add_argument_group("several machines (passed to the torch.distributed.run launcher)")
+    group.add_argument("--nnodes", type=int, default=1, help="machines in the run (default: 1)")
+    group.add_argument("--node-rank", type=int, default=0, help="this machine's rank (default: 0)")
+    group.add_argument("--master-addr", default=None, help="address of the rank-0 machine")
+    group.add_argument("--master-port", type=int, default=29500, help="port on the rank-0 machine (default: 29500)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Validates the run, then trains here or launches the workers."""
+    worker = "LOCAL_RANK" in os.environ  # started by torch.distributed.run
+    if args.worker_launch:
+        launch = json.loads(Path(args.worker_launch).read_text())
+        config, resume = config_from_dict(launch["config"]), launch["resume"]
+        args.quiet = launch["quiet"]
+    else:
+        config, resume = build_config(args)
+    if not worker and (args.workers > 1 or args.nnodes > 1):
+        launch_workers(args, config, resume)
+        summary_path = Path(resume or Path(config.log_root) / config.run_name) / "summary.json"
+        summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
+    else:
+        from multipick.training.run import run_training
+
+        summary = run_training(config, resume=resume, quiet=args.quiet)
+        if worker and (args.worker_launch or int(os.environ.get("RANK", "0")) != 0):
+            return 0  # the launcher reports
+    if summary is not None:
+        report(summary)
+    return 0
+
+
+def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
+    """The run's configuration from the options (and from the run being resumed).
+
+    Raises:
+        ValueError: for a bad option, an unknown field or a bad value.
+    """
+    if args.workers < 1:
+        raise ValueError(f"--workers={args.workers} must be >= 1")
+    if args.nnodes < 1 or not 0 <= args.node_rank < args.nnodes:
+        raise ValueError(f"--nnodes={args.nnodes} and --node-rank={args.node_rank} need 0 <= node-rank < nnodes")
+    if args.nnodes > 1 and not args.master_addr:
+        raise ValueError("--nnodes > 1 needs --master-addr, the address of the rank-0 machine")
+    resume = None
+    if args.resume is not None:
+        resume = find_run(args.resume, args.log_root or DEFAULTS.log_root)
+        config = config_from_dict(json.loads((resume / "config.json").read_text()))
+        config.iterations, config.minutes = args.iterations, args.minutes if args.minutes is not None else config.minutes
+        if args.iterations is not None and args.minutes is None:
+            config.minutes = None
+        config.run_name = resume.name
+    else:
+        config = TrainConfig()
+        for name, value in (
+            ("task", args.task), ("envs_per_worker", args.envs_per_worker), ("seed", args.seed),
+            ("device", args.device), ("policy", args.policy), ("run_name", args.run), ("log_root", args.log_root),
+        ):  # fmt: skip
+            if value is not None:
+                setattr(config, name, value)
+        if args.iterations is not None:
+            config.iterations = args.iterations
+            config.minutes = args.minutes  # an iteration count alone is the whole budget
+        elif args.minutes is not None:
+            config.minutes = args.minutes
+        config.overrides = parse_overrides(args.set)
+        config.compile_env = not args.eager
+        for name, value in parse_overrides(args.train).items():
+            known = {f.name for f in dataclasses.fields(TrainConfig)}
+            if name not in known or name in ("overrides",):
+                raise ValueError(f"unknown training field {name!r}; known fields: {', '.join(sorted(known - {'overrides'}))}")
+            setattr(config, name, tuple(value) if name == "hidden_dims" else value)
+        if config.run_name is None:
+            from multipick.training.run import default_run_name
+
+            config.run_name = default_run_name(config)
+    config.validate()
+    from tasks import make_task
+
+    make_task(config.task, **config.overrides)  # a bad task or field fails here, before any worker starts
+    from multipick import _check_device
+
+    _check_device(config.device)
+    return config, resume
+
+
+def config_from_dict(values: dict) -> TrainConfig:
+    """A training config from its JSON form."""
+    values = dict(values)
+    values["hidden_dims"] = tuple(values["hidden_dims"])
+    return TrainConfig(**values)
+
+
+def find_run(name: str, log_root: str) -> Path:
+    """The run folder to resume: a path, a name under ``log_root``, or ``latest`` (the newest run).
+
+    Raises:
+        ValueError: when there is no such run.
+    """
+    root = Path(log_root)
+    if name == "latest":
+        runs = [p for p in root.glob("*/config.json")] if root.is_dir() else []
+        if not runs:
+            raise ValueError(f"no run to resume under {root}/; train one first or pass --resume RUN")
+        return max(runs, key=lambda p: p.stat().st_mtime).parent
+    for candidate in (Path(name), root / name):
+        if (candidate / "config.json").is_file():
+            return candidate
+    raise ValueError(f"no run {name!r} to resume (looked for {name}/config.json and {root / name}/config.json)")
+
+
+def launch_workers(args: argparse.Namespace, config: TrainConfig, resume: Path | None) -> None:
+    """Runs ``args.workers`` workers per machine through ``torch.distributed.run``.
+
+    Raises:
+        ValueError: when a worker fails (the run's ``train.log`` has the details).
+    """
+    from torch.distributed import run as torchrun
+    from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
+
+    run_dir = resume or Path(config.log_root) / config.run_name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    launch = {"config": config.as_dict(), "resume": None if resume is None else str(resume), "quiet": args.quiet}
+    launch_file = run_dir / "launch.json"
+    atomic_write_text(json.dumps(launch, indent=2) + "\n", launch_file)
+    launcher = ["--nproc-per-node", str(args.workers), "--nnodes", str(args.nnodes)]
+    if args.nnodes == 1:
+        launcher += ["--standalone"]
+    else:
+        launcher += ["--node-rank", str(args.node_rank), "--master-addr", args.master_addr,
+                     "--master-port", str(args.master_port)]  # fmt: skip
+    launcher += ["--module", "runners.cli", "train", "--worker-launch", str(launch_file)]
+    os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // args.workers)))
+    try:
+        torchrun.run(torchrun.parse_args(launcher))
+    except ChildFailedError as error:
+        failures = ", ".join(f"rank {rank} exit {failure.exitcode}" for rank, failure in error.failures.items())
+        raise ValueError(f"a training worker failed ({failures}); see {Path(config.log_root) / config.run_name}/train.log") from None
+
+
+def report(summary: dict) -> None:
+    """Where the run's policy is and how to evaluate and replay it."""
+    checkpoint = summary.get("checkpoint")
+    state = "stopped early" if summary.get("stopped") else "done"
+    print(
+        f"training {state}: {summary['iterations']} iterations in {summary['seconds'] / 60:.1f} min, "
+        f"last success rate {summary['success_rate']:.1%}"
+    )
+    print(f"policy: {checkpoint}")
+    print(f"evaluate it: multipick evaluate --checkpoint {checkpoint} --episodes 1000 --seed 7")
+    print(f"replay it:   multipick play --checkpoint {checkpoint} --episodes 5")
+    print(f"continue:    multipick train --resume {summary['run_dir']}")

@@ -1,0 +1,60 @@
+"""The rsl-rl adapter: one row per (world, agent), a role input, a critic group, time-outs, episode logs."""
+
+import torch
+
+import multipick
+from multipick.training.agent_rows import AgentRowsEnv
+
+
+def make(task="dual", worlds=3, **overrides):
+    return AgentRowsEnv(multipick.make_vec_env(task, num_envs=worlds, seed=11, **overrides))
+
+
+def test_rows_are_world_major_agent_minor():
+    env = make()
+    vec = env.env
+    obs = env.get_observations()
+    assert env.num_envs == 6 and env.num_actions == vec.action_dim
+    assert obs["policy"].shape == (6, vec.observation_dim)
+    assert obs["critic"].shape == (6, vec.observation_dim + vec.critic_dim)
+    per_agent = vec.observations()
+    for w in range(3):
+        for a, agent in enumerate(vec.agents):
+            assert torch.equal(obs["policy"][2 * w + a], per_agent[agent][w])
+    # The critic sees the agent's own observation and the same global state for both agents of a world
+    assert torch.equal(obs["critic"][0, vec.observation_dim :], obs["critic"][1, vec.observation_dim :])
+
+
+def test_role_input_tells_the_agents_apart():
+    env = make()
+    start, stop = dict((n, (a, b)) for n, a, b in env.env.observer.agent_layout())["role"]
+    roles = env.get_observations()["policy"][:, start:stop]
+    assert torch.equal(roles[0::2], torch.tensor([[1.0, 0.0]]).expand(3, 2))
+    assert torch.equal(roles[1::2], torch.tensor([[0.0, 1.0]]).expand(3, 2))
+
+
+def test_actions_reach_the_right_arm_and_rewards_come_back_per_row():
+    env = make()
+    reference = multipick.make_vec_env("dual", num_envs=3, seed=11)
+    actions = torch.rand(6, env.num_actions) * 2 - 1
+    _, rewards, dones, extras = env.step(actions)
+    _, expected, _, _, _ = reference.step({"picker": actions[0::2], "collector": actions[1::2]})
+    assert torch.equal(rewards[0::2], expected["picker"]) and torch.equal(rewards[1::2], expected["collector"])
+    assert dones.shape == (6,) and extras["time_outs"].shape == (6,)
+
+
+def test_time_outs_mark_truncated_worlds_and_episode_log_counts_them():
+    env = make("pick", worlds=4, max_steps=3, num_obstacles=0, min_obstacles=0)
+    zero = torch.zeros(4, env.num_actions)
+    for _ in range(2):
+        _, _, dones, extras = env.step(zero)
+        assert not dones.any() and "log" not in extras
+    _, _, dones, extras = env.step(zero)
+    assert dones.all() and torch.equal(extras["time_outs"], torch.ones(4))
+    log = extras["log"]
+    assert log["Episode/steps"].tolist() == [3.0] * 4
+    assert set(f"Reward/picker/{t}" for t in ("goal", "obstacle", "time", "collision", "team", "total")) <= set(log)
+    totals = env.episode_totals.pop()
+    assert totals[0] == 4 and totals[1] == 0  # four episodes, none a success
+    assert torch.allclose(totals[5], log["Reward/picker/total"].sum().double())
+    assert env.episode_totals.pop().abs().sum() == 0  # cleared

@@ -1,0 +1,71 @@
+"""Rollout workers through torch.distributed on CPU (gloo): replicas stay identical, the launcher works."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+from multipick.training.checkpoint import read_checkpoint
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_gloo_workers_hold_identical_parameters_after_updates(tmp_path):
+    # Two processes as torchrun would start them; each saves the networks it ends with.
+    script = """
+import os, sys, torch
+from multipick.training.config import TrainConfig
+from multipick.training.run import run_training
+from multipick.training import runner
+
+captured = {}
+original = runner.MultipickRunner.train
+
+def train_and_keep(self, *args, **kwargs):
+    result = original(self, *args, **kwargs)
+    captured["actor"] = {k: v.clone() for k, v in self.alg.actor.state_dict().items()}
+    captured["critic"] = {k: v.clone() for k, v in self.alg.critic.state_dict().items()}
+    captured["first_world_seed"] = int(self.env.env.world.world_seed[0])
+    return result
+
+runner.MultipickRunner.train = train_and_keep
+config = TrainConfig(task="dual", envs_per_worker=6, iterations=2, minutes=None, steps_per_env=6, hidden_dims=(16, 16),
+                     learning_epochs=2, mini_batches=2, compile_env=False, log_root=sys.argv[1], run_name="ranks")
+run_training(config, quiet=True)
+torch.save(captured, os.path.join(sys.argv[1], f"rank{os.environ['RANK']}.pt"))
+"""
+    port = str(free_port())
+    processes = []
+    for rank in range(2):
+        env = dict(os.environ, WORLD_SIZE="2", RANK=str(rank), LOCAL_RANK=str(rank), LOCAL_WORLD_SIZE="2",
+                   MASTER_ADDR="127.0.0.1", MASTER_PORT=port, OMP_NUM_THREADS="1")  # fmt: skip
+        processes.append(subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], env=env))
+    assert [p.wait(timeout=300) for p in processes] == [0, 0]
+    rank0, rank1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in range(2))
+    assert rank0["first_world_seed"] != rank1["first_world_seed"]  # each worker steps its own worlds
+    for model in ("actor", "critic"):
+        for key, value in rank0[model].items():
+            assert torch.equal(value, rank1[model][key]), f"{model}.{key} differs between the ranks"
+    # The normaliser saw both workers' data, and training moved the networks away from the start
+    assert int(rank0["actor"]["obs_normalizer.count"]) == 2 * 2 * 6 * 6 * 2
+    checkpoint = read_checkpoint(tmp_path / "ranks" / "model_2.pt")
+    assert checkpoint["infos"]["workers"] == 2 and checkpoint["infos"]["workers_identical"]
+
+
+def test_train_command_launches_two_workers(tmp_path):
+    argv = [sys.executable, "-m", "runners.cli", "train", "--task", "pick", "--workers", "2", "--envs-per-worker", "8",
+            "--iterations", "2", "--eager", "--train", "steps_per_env=6", "--train", "hidden_dims=(16,16)",
+            "--log-root", str(tmp_path), "--run", "launched"]  # fmt: skip
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "policy: " in done.stdout and done.stdout.count("training done") == 1
+    summary = json.loads((tmp_path / "launched" / "summary.json").read_text())
+    assert summary["iterations"] == 2
+    assert Path(summary["checkpoint"]).name == "model_2.pt"

@@ -1,0 +1,77 @@
+"""Training behaviour on tiny budgets: the loss moves, checkpoints round-trip, resume counts on, ranks agree."""
+
+import json
+
+import pytest
+import torch
+
+import multipick
+from multipick.training.checkpoint import Policy, checkpoints, read_checkpoint
+from multipick.training.run import run_training
+
+
+def test_training_changes_the_policy_and_reports_losses(tiny_config):
+    summary = run_training(tiny_config(iterations=3), quiet=True)
+    losses = [record["losses"] for record in summary["history"]]
+    assert len(losses) == 3
+    assert all(torch.isfinite(torch.tensor(list(loss.values()))).all() for loss in losses)
+    assert losses[0]["surrogate"] != losses[1]["surrogate"] or losses[0]["value"] != losses[1]["value"]
+    first, last = (read_checkpoint(path)["actor_state_dict"] for _, path in checkpoints(summary["run_dir"])[::2])
+    assert any(not torch.equal(first[key], last[key]) for key in first)
+
+
+def test_run_folder_has_config_checkpoints_tensorboard_and_progress(tiny_config):
+    summary = run_training(tiny_config(), quiet=True)
+    run_dir = summary["run_dir"]
+    from pathlib import Path
+
+    files = {p.name for p in Path(run_dir).iterdir()}
+    assert {"config.json", "train.log", "progress.json", "summary.json", "model_1.pt", "model_2.pt"} <= files
+    assert any(name.startswith("events.out.tfevents") for name in files)
+    assert json.loads((Path(run_dir) / "config.json").read_text())["task"] == "pick"
+    assert not [name for name in files if name.endswith(".tmp")]  # no half-written checkpoint left behind
+
+
+def test_checkpoint_round_trips_networks_and_normaliser(tiny_config):
+    summary = run_training(tiny_config(), quiet=True)
+    payload = read_checkpoint(summary["checkpoint"])
+    normaliser = payload["actor_state_dict"]["obs_normalizer._mean"]
+    assert payload["actor_state_dict"]["obs_normalizer.count"] > 0 and normaliser.abs().sum() > 0
+    policy = Policy.load(summary["run_dir"])
+    assert torch.equal(policy.actor.state_dict()["obs_normalizer._mean"], normaliser)
+    assert policy.iterations == 2 and policy.task == "pick"
+    env = multipick.make_vec_env("pick", num_envs=5, seed=3)
+    actions = policy(env.observations())
+    assert actions["picker"].shape == (5, 4) and actions["picker"].abs().max() <= 1.0
+    assert torch.equal(actions["picker"], policy(env.observations())["picker"])  # deterministic
+
+
+def test_resume_continues_the_iteration_count(tiny_config):
+    config = tiny_config()
+    first = run_training(config, quiet=True)
+    config = tiny_config(iterations=2)
+    resumed = run_training(config, resume=first["run_dir"], quiet=True)
+    assert resumed["iterations"] == 4
+    assert [n for n, _ in checkpoints(first["run_dir"])] == [1, 2, 3, 4]
+    history = json.loads(open(f"{first['run_dir']}/progress.json").read())
+    assert [record["iteration"] for record in history] == [1, 2, 3, 4]
+    before = read_checkpoint(f"{first['run_dir']}/model_2.pt")["optimizer_state_dict"]["state"]
+    assert before  # the optimiser state travels with the checkpoint
+
+
+def test_per_role_policy_trains_a_network_per_role(tiny_config):
+    summary = run_training(tiny_config(task="dual", policy="per-role", iterations=1), quiet=True)
+    policy = Policy.load(summary["checkpoint"])
+    assert len(policy.actor.mlp.networks) == 2
+    env = multipick.make_vec_env("dual", num_envs=2, seed=3)
+    actions = policy(env.observations())
+    assert set(actions) == {"picker", "collector"}
+
+
+def test_a_damaged_checkpoint_is_a_clear_error(tmp_path):
+    path = tmp_path / "model_3.pt"
+    path.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
+        read_checkpoint(path)
+    with pytest.raises(ValueError, match="holds no checkpoint"):
+        read_checkpoint(tmp_path / "..")
