@@ -8,13 +8,14 @@ smaller evaluation seed gives scenes never used in training.
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import torch
 
 import multipick
 from multipick.env.vec_env import REWARD_TERMS
-from multipick.training.checkpoint import Policy
+from multipick.training.checkpoint import Policy, checkpoints
 from multipick.training.run import TRAINING_SEED_BASE
 from runners.episodes import run_episodes
 from runners.play import parse_overrides
@@ -32,6 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--set", action="append", default=[], metavar="FIELD=VALUE", help="override a task field of the checkpoint's task"
     )
     parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    parser.add_argument(
+        "--curve", action="store_true",
+        help="evaluate every checkpoint of the run folder: success rate against training wall time",
+    )  # fmt: skip
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH")
 
 
@@ -41,9 +46,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--episodes={args.episodes} must be >= 1")
     if not 0 <= args.seed or args.seed + args.episodes > TRAINING_SEED_BASE:
         raise ValueError(f"--seed={args.seed} must be >= 0 with seed + episodes <= {TRAINING_SEED_BASE} (training's seeds)")
-    policy = Policy.load(args.checkpoint, device=args.device)
-    result = evaluate(policy, args.episodes, args.seed, parse_overrides(args.set), args.device)
-    print(format_table(result))
+    if args.curve:
+        result = learning_curve(Path(args.checkpoint), args.episodes, args.seed, parse_overrides(args.set), args.device)
+        print(format_curve(result))
+    else:
+        policy = Policy.load(args.checkpoint, device=args.device)
+        result = evaluate(policy, args.episodes, args.seed, parse_overrides(args.set), args.device)
+        print(format_table(result))
     if args.json:
         from runners.bench import write_json
 
@@ -71,6 +80,39 @@ def evaluate(policy: Policy, episodes: int, seed: int, overrides: dict | None = 
     result = _merge([part.summary(policy.agents) for part in parts], [part.num_episodes for part in parts])
     result.update(checkpoint=policy.path, iterations=policy.iterations, task=policy.task, seed=seed, overrides=overrides)
     return result
+
+
+def learning_curve(run_dir: Path, episodes: int, seed: int, overrides: dict, device: str) -> dict:
+    """Every checkpoint of a run evaluated on the same scenes, with the training time it had reached.
+
+    Raises:
+        ValueError: when ``run_dir`` is not a run folder with checkpoints.
+    """
+    found = checkpoints(run_dir)
+    if not found:
+        raise ValueError(f"--curve needs a run folder with checkpoints; {run_dir} has none")
+    progress_file = run_dir / "progress.json"
+    seconds = {}
+    if progress_file.is_file():
+        seconds = {record["iteration"]: record["seconds"] for record in json.loads(progress_file.read_text())}
+    points = []
+    for iterations, path in found:
+        result = evaluate(Policy.load(path, device=device), episodes, seed, overrides, device)
+        points.append({"iterations": iterations, "training_seconds": seconds.get(iterations), **result})
+    return {"run": str(run_dir), "episodes": episodes, "seed": seed, "points": points}
+
+
+def format_curve(curve: dict) -> str:
+    """The curve as printed: one row per checkpoint."""
+    lines = [f"{curve['run']}: every checkpoint on {curve['episodes']} scenes from seed {curve['seed']}",
+             f"  {'iterations':>10} {'minutes':>8} {'success':>8} {'collision':>10} {'timeout':>8} {'steps':>7}"]  # fmt: skip
+    for point in curve["points"]:
+        minutes = "?" if point["training_seconds"] is None else f"{point['training_seconds'] / 60:.1f}"
+        lines.append(
+            f"  {point['iterations']:>10} {minutes:>8} {point['success_rate']:>8.1%} {point['collision_rate']:>10.1%} "
+            f"{point['timeout_rate']:>8.1%} {point['mean_steps']:>7.1f}"
+        )
+    return "\n".join(lines)
 
 
 def _merge(summaries: list[dict], counts: list[int]) -> dict:

@@ -12,6 +12,7 @@ import argparse
 import dataclasses
 import json
 import os
+import signal
 from pathlib import Path
 
 from multipick.training.checkpoint import atomic_write_text
@@ -26,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default=None, help=f"task to train (default: {DEFAULTS.task})")
     parser.add_argument("--workers", type=int, default=1, help="rollout worker processes on this machine (default: 1)")
     parser.add_argument(
-        "--envs-per-worker", type=int, default=None, help=f"worlds per worker (default: {DEFAULTS.envs_per_worker})"
+        "--envs-per-worker", type=int, default=None, help="worlds per worker (default: 4096 agent rows: 4096 worlds of pick, 2048 of dual)"
     )
     parser.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: until --minutes)")
     parser.add_argument(
@@ -181,13 +182,23 @@ def launch_workers(args: argparse.Namespace, config: TrainConfig, resume: Path |
     else:
         launcher += ["--node-rank", str(args.node_rank), "--master-addr", args.master_addr,
                      "--master-port", str(args.master_port)]  # fmt: skip
+    # Ctrl-C in a terminal reaches every worker, which stops after its iteration and saves; the
+    # launcher must not cut them short, so it leaves SIGINT alone and forwards only the others.
+    launcher += ["--signals-to-handle", "SIGTERM,SIGHUP,SIGQUIT"]
     launcher += ["--module", "runners.cli", "train", "--worker-launch", str(launch_file)]
     os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // args.workers)))
+    previous = signal.signal(signal.SIGINT, _workers_stop_themselves)  # a handler, unlike SIG_IGN, is not inherited
     try:
         torchrun.run(torchrun.parse_args(launcher))
     except ChildFailedError as error:
         failures = ", ".join(f"rank {rank} exit {failure.exitcode}" for rank, failure in error.failures.items())
         raise ValueError(f"a training worker failed ({failures}); see {Path(config.log_root) / config.run_name}/train.log") from None
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _workers_stop_themselves(signum, frame) -> None:
+    """The launcher's answer to Ctrl-C: none; the workers received it too and stop after their iteration."""
 
 
 def report(summary: dict) -> None:
@@ -196,7 +207,7 @@ def report(summary: dict) -> None:
     state = "stopped early" if summary.get("stopped") else "done"
     print(
         f"training {state}: {summary['iterations']} iterations in {summary['seconds'] / 60:.1f} min, "
-        f"last success rate {summary['success_rate']:.1%}"
+        f"last success rate {summary['success_rate']:.1%}, {summary['env_steps_per_second']:,.0f} env-steps/s"
     )
     print(f"policy: {checkpoint}")
     print(f"evaluate it: multipick evaluate --checkpoint {checkpoint} --episodes 1000 --seed 7")

@@ -27,10 +27,10 @@ class RewardConfig:
     """Influence range of the obstacle repulsion (m)."""
     eps: float = 0.005
     """Smallest gap used in 1/d, so the penalty stays finite (m)."""
-    obstacle_clip: float = 0.5
-    """Largest obstacle penalty in one step."""
-    k_obs: float = -10.0
-    """Collision reward (negative) for touching a rigid obstacle, the other arm or the ground."""
+    obstacle_clip: float = 0.1
+    """Largest obstacle penalty in one step (small, so that a long detour never costs more than a collision)."""
+    k_obs: float = -50.0
+    """Collision reward (negative) for touching a rigid obstacle, the other arm or the ground; it must outweigh any detour, or crashing early pays."""
     k_flex: float = -20.0
     """Flexible-contact reward per metre of penetration (negative), flexible mode only."""
     k_t: float = -0.001

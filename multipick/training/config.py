@@ -6,6 +6,8 @@ from dataclasses import asdict, dataclass, field
 
 from multipick.configuration import check_choice, check_range
 
+ROWS_PER_WORKER = 4096
+"""Default (world, agent) rows per worker: as many samples per step whatever the number of agents."""
 POLICIES = ("shared", "per-role")
 """One policy for every agent (with a role input), or one policy network per role."""
 
@@ -18,8 +20,8 @@ class TrainConfig:
     """Task to train (see ``tasks.TASKS``)."""
     overrides: dict = field(default_factory=dict)
     """Task config fields set by name, as ``make_env`` takes them."""
-    envs_per_worker: int = 2048
-    """Worlds each rollout worker steps at once."""
+    envs_per_worker: int | None = None
+    """Worlds each rollout worker steps at once; None: 4096 agent rows (4096 worlds of one agent, 2048 of two)."""
     iterations: int | None = None
     """PPO iterations (collect, then update); None runs until ``minutes`` are spent."""
     minutes: float | None = 15.0
@@ -70,7 +72,8 @@ class TrainConfig:
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
         check_choice("policy", self.policy, POLICIES)
-        check_range("envs_per_worker", self.envs_per_worker, 1)
+        if self.envs_per_worker is not None:
+            check_range("envs_per_worker", self.envs_per_worker, 1)
         check_range("steps_per_env", self.steps_per_env, 1)
         check_range("learning_epochs", self.learning_epochs, 1)
         check_range("mini_batches", self.mini_batches, 1)
@@ -87,6 +90,10 @@ class TrainConfig:
             raise ValueError("iterations and minutes are both unset; give at least one budget")
         if not self.hidden_dims or min(self.hidden_dims) < 1:
             raise ValueError(f"hidden_dims={self.hidden_dims!r} must be one or more positive layer sizes")
+
+    def worlds_per_worker(self, num_agents: int) -> int:
+        """``envs_per_worker``, or the default for a task of ``num_agents`` agents."""
+        return self.envs_per_worker if self.envs_per_worker is not None else max(1, ROWS_PER_WORKER // num_agents)
 
     def rsl_rl(self) -> dict:
         """The ``train_cfg`` dictionary of rsl-rl's ``OnPolicyRunner`` for this run."""

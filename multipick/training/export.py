@@ -70,6 +70,6 @@ def _export_onnx(model: torch.nn.Module, path: Path) -> None:
         torch.onnx.export(
             model, model.get_dummy_inputs(), str(path), export_params=True, opset_version=ONNX_OPSET,
             input_names=model.input_names, output_names=model.output_names,
-            dynamic_shapes=({0: torch.export.Dim("rows")},), dynamo=True, verbose=False,
+            dynamic_shapes=({0: torch.export.Dim("rows")},), dynamo=True, verbose=False, external_data=False,
         )  # fmt: skip
     registration.setLevel(level)

@@ -17,6 +17,7 @@ from multipick.training.config import TrainConfig
 from multipick.training.progress import Progress
 from multipick.training.runner import MultipickRunner
 from multipick.training.workers import Workers
+from tasks import make_task
 
 TRAINING_SEED_BASE = 1_000_000_000
 """Training worlds have seeds from here up, so evaluation seeds below it are never seen in training."""
@@ -50,6 +51,7 @@ def run_training(config: TrainConfig, resume: str | Path | None = None, quiet: b
     if resume is not None and checkpoint is None:
         raise ValueError(f"{run_dir} holds no checkpoint to resume from")
 
+    config.envs_per_worker = config.worlds_per_worker(len(make_task(config.task, **config.overrides).config.agents))
     vec = multipick.make_vec_env(
         config.task, num_envs=config.envs_per_worker, device=device, seed=world_seed(config, workers.rank),
         compile=config.compile_env, **config.overrides,

@@ -170,6 +170,8 @@ class MultipickRunner(OnPolicyRunner):
         summary["iterations"] = self.current_learning_iteration
         summary["seconds"] = time.monotonic() - started
         summary["history"] = history
+        timed = history[1:] or history  # the first iteration includes compiling the worlds' kernels
+        summary["env_steps_per_second"] = sum(r["env_steps_per_second"] for r in timed) / max(1, len(timed))
         if self.logger.writer is not None:
             self.logger.writer.flush()
             self.logger.writer.close()

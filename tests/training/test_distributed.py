@@ -11,6 +11,7 @@ import torch
 
 from multipick.training.checkpoint import read_checkpoint
 
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -69,3 +70,25 @@ def test_train_command_launches_two_workers(tmp_path):
     summary = json.loads((tmp_path / "launched" / "summary.json").read_text())
     assert summary["iterations"] == 2
     assert Path(summary["checkpoint"]).name == "model_2.pt"
+
+
+def test_ctrl_c_stops_every_worker_after_its_iteration_with_a_checkpoint(tmp_path):
+    import signal
+    import time
+
+    argv = [sys.executable, "-m", "runners.cli", "train", "--task", "pick", "--workers", "2", "--envs-per-worker", "8",
+            "--minutes", "5", "--eager", "--train", "steps_per_env=4", "--train", "hidden_dims=(16,16)",
+            "--log-root", str(tmp_path), "--run", "interrupted"]  # fmt: skip
+    # A terminal's Ctrl-C goes to the whole process group: the launcher and both workers
+    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    log = tmp_path / "interrupted" / "train.log"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and not (log.is_file() and "Learning iteration" in log.read_text()):
+        time.sleep(0.2)
+    os.killpg(process.pid, signal.SIGINT)
+    out, err = process.communicate(timeout=180)
+    assert process.returncode == 0, err[-2000:]
+    assert "stopped early" in out
+    summary = json.loads((tmp_path / "interrupted" / "summary.json").read_text())
+    assert summary["stopped"] is True and Path(summary["checkpoint"]).is_file()
+    assert read_checkpoint(summary["checkpoint"])["infos"]["workers_identical"]

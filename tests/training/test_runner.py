@@ -75,3 +75,28 @@ def test_a_damaged_checkpoint_is_a_clear_error(tmp_path):
         read_checkpoint(path)
     with pytest.raises(ValueError, match="holds no checkpoint"):
         read_checkpoint(tmp_path / "..")
+
+
+def test_ctrl_c_saves_a_checkpoint_and_exits_cleanly(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    argv = [sys.executable, "-m", "runners.cli", "train", "--task", "pick", "--envs-per-worker", "8", "--minutes", "5",
+            "--eager", "--train", "steps_per_env=4", "--train", "hidden_dims=(16,16)", "--log-root", str(tmp_path),
+            "--run", "interrupted"]  # fmt: skip
+    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = Path(tmp_path) / "interrupted" / "train.log"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (log.is_file() and "Learning iteration" in log.read_text()):
+        time.sleep(0.2)
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=120)
+    assert process.returncode == 0, err[-2000:]
+    assert "stopped early" in out
+    saved = checkpoints(tmp_path / "interrupted")
+    assert saved and saved[-1][0] >= 1
+    assert read_checkpoint(saved[-1][1])["iter"] == saved[-1][0]
+    assert json.loads((tmp_path / "interrupted" / "summary.json").read_text())["stopped"] is True

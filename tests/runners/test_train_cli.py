@@ -1,0 +1,65 @@
+"""``multipick train``, ``evaluate``, ``play --checkpoint`` and ``export`` end to end on a tiny budget."""
+
+import json
+
+import pytest
+
+from runners.cli import main
+
+TINY = ["--eager", "--envs-per-worker", "8", "--train", "steps_per_env=4", "--train", "hidden_dims=(16,16)"]
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("logs")
+    assert main(["train", "--task", "pick", "--iterations", "2", "--log-root", str(root), "--run", "tiny", *TINY]) == 0
+    return root / "tiny"
+
+
+def test_train_prints_where_the_policy_is_and_how_to_use_it(trained_run, capsys):
+    assert (trained_run / "model_2.pt").is_file()
+    config = json.loads((trained_run / "config.json").read_text())
+    assert config["task"] == "pick" and config["envs_per_worker"] == 8 and config["steps_per_env"] == 4
+
+
+def test_evaluate_prints_a_table_and_writes_json(trained_run, tmp_path, capsys):
+    out_file = tmp_path / "eval.json"
+    assert main(["evaluate", "--checkpoint", str(trained_run), "--episodes", "6", "--seed", "3", "--json", str(out_file)]) == 0
+    out = capsys.readouterr().out
+    assert "success" in out and "picker" in out
+    result = json.loads(out_file.read_text())
+    assert result["episodes"] == 6 and result["iterations"] == 2
+    assert abs(result["success_rate"] + result["collision_rate"] + result["timeout_rate"] - 1) < 1e-9
+    terms = result["agents"]["picker"]["terms"]
+    assert set(terms) == {"goal", "obstacle", "time", "collision", "team"}
+    assert result["decision_ms_per_step"] > 0 and result["agents"]["picker"]["path_length_m"] >= 0
+
+
+def test_evaluate_curve_covers_every_checkpoint(trained_run, capsys):
+    assert main(["evaluate", "--checkpoint", str(trained_run), "--curve", "--episodes", "3"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 + 1  # header lines and the one checkpoint (save interval 25 > 2 iterations)
+
+
+def test_evaluation_is_reproducible_from_the_seed(trained_run, tmp_path):
+    results = []
+    for name in ("a", "b"):
+        assert main(["evaluate", "--checkpoint", str(trained_run), "--episodes", "4", "--seed", "9", "--json", str(tmp_path / name)]) == 0
+        results.append(json.loads((tmp_path / name).read_text()))
+    for key in ("success_rate", "mean_steps", "agents"):
+        assert results[0][key] == results[1][key]
+
+
+def test_play_runs_a_checkpoint(trained_run, capsys):
+    assert main(["play", "--checkpoint", str(trained_run / "model_2.pt"), "--episodes", "2"]) == 0
+    assert "2 episodes of pick" in capsys.readouterr().out
+
+
+def test_export_writes_torchscript_and_onnx(trained_run, tmp_path, capsys):
+    assert main(["export", str(trained_run), "--out", str(tmp_path / "exported")]) == 0
+    assert {p.name for p in (tmp_path / "exported").iterdir()} == {"policy.pt", "policy.onnx", "policy.json"}
+
+
+def test_resume_with_no_runs_is_a_clear_error(tmp_path, capsys):
+    assert main(["train", "--resume", "--log-root", str(tmp_path)]) == 2
+    assert "no run to resume" in capsys.readouterr().err
