@@ -1,8 +1,8 @@
 """``multipick evaluate``: a trained policy on ``--episodes`` scenes drawn from ``--seed``, deterministic actions.
 
 Episode ``i`` is the first episode of world ``seed + i``, the same scene ``multipick.make_env(task,
-seed=seed + i)`` shows. Training draws its worlds from seeds of 1,000,000,000 and up, so any
-smaller evaluation seed gives scenes never used in training.
+seed=seed + i)`` shows. Training validates on the worlds from seed 900,000,000 and trains on those
+from 1,000,000,000 up, so every evaluation (seeds below 900,000,000) is on scenes training never saw.
 """
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ from pathlib import Path
 import torch
 
 import multipick
+from multipick.env.episodes import run_episodes
 from multipick.env.vec_env import REWARD_TERMS
 from multipick.training.checkpoint import Policy, checkpoints
-from multipick.training.run import TRAINING_SEED_BASE
-from runners.episodes import run_episodes
+from multipick.training.validation import VALIDATION_SEED_BASE
 from runners.play import parse_overrides
 
 # Worlds stepped at once; more episodes run in several batches.
@@ -44,8 +44,10 @@ def run(args: argparse.Namespace) -> int:
     """Evaluates and prints the table."""
     if args.episodes < 1:
         raise ValueError(f"--episodes={args.episodes} must be >= 1")
-    if not 0 <= args.seed or args.seed + args.episodes > TRAINING_SEED_BASE:
-        raise ValueError(f"--seed={args.seed} must be >= 0 with seed + episodes <= {TRAINING_SEED_BASE} (training's seeds)")
+    if not 0 <= args.seed or args.seed + args.episodes > VALIDATION_SEED_BASE:
+        raise ValueError(
+            f"--seed={args.seed} must be >= 0 with seed + episodes <= {VALIDATION_SEED_BASE:,} (validation and training seeds lie above)"
+        )
     if args.curve:
         result = learning_curve(Path(args.checkpoint), args.episodes, args.seed, parse_overrides(args.set), args.device)
         print(format_curve(result))
@@ -76,6 +78,7 @@ def evaluate(policy: Policy, episodes: int, seed: int, overrides: dict | None = 
         count = min(BATCH, episodes - first)
         env = multipick.make_vec_env(policy.task, num_envs=count, seed=seed + first, device=device, **overrides)
         env.autoreset = False
+        policy.check_env(env)
         parts.append(run_episodes(env, policy))
     result = _merge([part.summary(policy.agents) for part in parts], [part.num_episodes for part in parts])
     result.update(checkpoint=policy.path, iterations=policy.iterations, task=policy.task, seed=seed, overrides=overrides)

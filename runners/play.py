@@ -11,9 +11,9 @@ import argparse
 import torch
 
 import multipick
+from multipick.env.episodes import run_episodes
 from multipick.env.vec_env import REWARD_TERMS
 from multipick.planners.scripted import ScriptedController
-from runners.episodes import run_episodes
 
 # Rows printed per agent before the summary (the summary covers every episode).
 SHOWN_EPISODES = 20
@@ -59,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     env = multipick.make_vec_env(task, num_envs=B, seed=args.seed, **overrides)
     env.autoreset = False  # each world plays one episode; finished worlds then stand still
     if policy is not None:
+        policy.check_env(env)
         act = policy
     elif args.scripted:
         controller = ScriptedController(env)

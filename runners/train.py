@@ -12,7 +12,7 @@ import argparse
 import dataclasses
 import json
 import os
-import signal
+import sys
 from pathlib import Path
 
 from multipick.training.checkpoint import atomic_write_text
@@ -20,6 +20,8 @@ from multipick.training.config import POLICIES, TrainConfig
 from runners.play import parse_overrides
 
 DEFAULTS = TrainConfig()
+WORKER_SHUTDOWN_SECONDS = 300
+"""How long the launcher waits, after Ctrl-C, for the workers to save before it kills them."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -169,6 +171,7 @@ def launch_workers(args: argparse.Namespace, config: TrainConfig, resume: Path |
         ValueError: when a worker fails (the run's ``train.log`` has the details).
     """
     from torch.distributed import run as torchrun
+    from torch.distributed.elastic.multiprocessing.api import SignalException
     from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
 
     run_dir = resume or Path(config.log_root) / config.run_name
@@ -182,23 +185,18 @@ def launch_workers(args: argparse.Namespace, config: TrainConfig, resume: Path |
     else:
         launcher += ["--node-rank", str(args.node_rank), "--master-addr", args.master_addr,
                      "--master-port", str(args.master_port)]  # fmt: skip
-    # Ctrl-C in a terminal reaches every worker, which stops after its iteration and saves; the
-    # launcher must not cut them short, so it leaves SIGINT alone and forwards only the others.
-    launcher += ["--signals-to-handle", "SIGTERM,SIGHUP,SIGQUIT"]
+    # The workers run in their own sessions: the launcher forwards Ctrl-C (and SIGTERM) to them once
+    # and gives them time to finish the iteration, validate and write the checkpoint.
+    launcher += ["--shutdown-timeout", str(WORKER_SHUTDOWN_SECONDS)]
     launcher += ["--module", "runners.cli", "train", "--worker-launch", str(launch_file)]
     os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // args.workers)))
-    previous = signal.signal(signal.SIGINT, _workers_stop_themselves)  # a handler, unlike SIG_IGN, is not inherited
     try:
         torchrun.run(torchrun.parse_args(launcher))
+    except SignalException as signalled:  # Ctrl-C or SIGTERM: the workers have stopped and saved
+        print(f"\nworkers stopped on {signalled.sigval.name}", file=sys.stderr)
     except ChildFailedError as error:
         failures = ", ".join(f"rank {rank} exit {failure.exitcode}" for rank, failure in error.failures.items())
         raise ValueError(f"a training worker failed ({failures}); see {Path(config.log_root) / config.run_name}/train.log") from None
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-def _workers_stop_themselves(signum, frame) -> None:
-    """The launcher's answer to Ctrl-C: none; the workers received it too and stop after their iteration."""
 
 
 def report(summary: dict) -> None:
@@ -209,6 +207,10 @@ def report(summary: dict) -> None:
         f"training {state}: {summary['iterations']} iterations in {summary['seconds'] / 60:.1f} min, "
         f"last success rate {summary['success_rate']:.1%}, {summary['env_steps_per_second']:,.0f} env-steps/s"
     )
+    best = summary.get("best")
+    if best:
+        checkpoint = best["checkpoint"]
+        print(f"best on {best['episodes']} validation scenes: iteration {best['iteration']}, success {best['success_rate']:.1%}")
     print(f"policy: {checkpoint}")
     print(f"evaluate it: multipick evaluate --checkpoint {checkpoint} --episodes 1000 --seed 7")
     print(f"replay it:   multipick play --checkpoint {checkpoint} --episodes 5")

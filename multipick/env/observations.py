@@ -16,6 +16,10 @@ ROLE_SLOTS = ("picker", "collector")
 POSITION_BOUND = 2.0
 DISTANCE_BOUND = 4.0
 GAP_LOW, GAP_HIGH = -0.5, 1.0
+# The last centimetres to a target, magnified: the vector to it over NEAR_RANGE, clipped to [-1, 1],
+# and its direction (a distance below DIRECTION_EPS gives a shorter vector rather than noise).
+NEAR_RANGE = 0.05
+DIRECTION_EPS = 1e-3
 
 
 class ObservationBuilder:
@@ -109,6 +113,8 @@ class ObservationBuilder:
             ("joint_limit_margin", n, -1.0, 1.0),
             ("tool", 3, -POSITION_BOUND, POSITION_BOUND),
             ("best_distance", 1, 0.0, DISTANCE_BOUND),
+            ("target_direction", 3, -1.0, 1.0),
+            ("target_near", 3, -1.0, 1.0),
             ("phase", len(PHASES), 0.0, 1.0),
             ("role", len(ROLE_SLOTS), 0.0, 1.0),
             ("task_progress", 2, 0.0, 1.0),
@@ -192,6 +198,8 @@ class ObservationBuilder:
                     margin,
                     tool,
                     best_distance.unsqueeze(-1),
+                    to_target / distance.clamp_min(DIRECTION_EPS),
+                    (to_target / NEAR_RANGE).clamp(-1.0, 1.0),
                     torch.nn.functional.one_hot(phase, len(PHASES)).to(q.dtype),
                     self.role.expand(B, A, -1),
                     progress.unsqueeze(1).expand(B, A, 2),

@@ -13,36 +13,31 @@ from tensordict import TensorDict
 
 CHECKPOINT_PATTERN = re.compile(r"^model_(\d+)\.pt$")
 """A run's checkpoints are ``model_<iterations done>.pt``."""
+BEST_CHECKPOINT = "model_best.pt"
+"""The checkpoint that did best on the held-out validation scenes so far."""
 
 
 def atomic_save(payload: dict, path: str | Path) -> None:
-    """Writes ``payload`` with ``torch.save`` so that ``path`` is either the old file or the whole new one.
+    """Writes ``payload`` with ``torch.save`` so that ``path`` is either the old file or the whole new one."""
+    _atomic_write(path, "wb", lambda stream: torch.save(payload, stream))
 
-    The bytes go to a temporary file in the same folder, are flushed to disk, and the file is then
-    renamed over ``path``; a crash or a full disk leaves any earlier file at ``path`` untouched.
+
+def atomic_write_text(text: str, path: str | Path) -> None:
+    """Writes a text file atomically."""
+    _atomic_write(path, "w", lambda stream: stream.write(text))
+
+
+def _atomic_write(path: str | Path, mode: str, write) -> None:
+    """Calls ``write(stream)`` on a temporary file beside ``path``, flushes it to disk, renames it over ``path``.
+
+    A crash or a full disk leaves any earlier file at ``path`` untouched, and no temporary file behind.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(handle, "wb") as stream:
-            torch.save(payload, stream)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_text(text: str, path: str | Path) -> None:
-    """Writes a text file atomically (temporary file, flush, rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            stream.write(text)
+        with os.fdopen(handle, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as stream:
+            write(stream)
             stream.flush()
             os.fsync(stream.fileno())
         os.replace(temporary, path)
@@ -71,12 +66,14 @@ def latest_checkpoint(run_dir: str | Path) -> Path | None:
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint file, or a run folder's latest checkpoint.
+    """A checkpoint file, or a run folder's best checkpoint (by validation), else its latest.
 
     Raises:
         ValueError: when there is no such file or the folder holds no checkpoint.
     """
     path = Path(path)
+    if path.is_dir() and (path / BEST_CHECKPOINT).is_file():
+        return path / BEST_CHECKPOINT
     if path.is_dir():
         latest = latest_checkpoint(path)
         if latest is None:
@@ -138,12 +135,22 @@ class Policy:
         """The policy of a checkpoint file (or of a run folder's latest checkpoint)."""
         return cls(read_checkpoint(path), device)
 
+    def check_env(self, env) -> None:
+        """Raises ``ValueError`` unless ``env`` gives the agents and observation length the policy was trained on."""
+        trained = self.actor.obs_dim
+        if tuple(env.agents) != self.agents or env.observation_dim != trained:
+            raise ValueError(
+                f"{self.path} was trained on agents {self.agents} with {trained} observation values; this "
+                f"environment has agents {tuple(env.agents)} with {env.observation_dim} (another task, observation "
+                "set or multipick version)"
+            )
+
     @torch.inference_mode()
     def __call__(self, observations: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Deterministic actions ``(B, n_joints)`` per agent for observations ``(B, D)`` per agent."""
         if set(observations) != set(self.agents):
             raise ValueError(f"the policy was trained for agents {self.agents}, got {tuple(observations)}")
-        rows = torch.cat([observations[agent] for agent in self.agents], dim=0).to(self.device)
-        actions = self.actor(TensorDict({"policy": rows}, batch_size=[rows.shape[0]]))
-        per_agent = actions.clamp(-1.0, 1.0).chunk(len(self.agents), dim=0)
-        return dict(zip(self.agents, per_agent))
+        from multipick.training.validation import deterministic_actions
+
+        observations = {agent: value.to(self.device) for agent, value in observations.items()}
+        return deterministic_actions(self.actor, self.agents, observations)

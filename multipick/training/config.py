@@ -64,6 +64,8 @@ class TrainConfig:
     """Gradient norm clip."""
     save_interval: int = 25
     """Iterations between checkpoints (one is always written at the end)."""
+    validation_episodes: int = 512
+    """Held-out scenes the deterministic policy plays at every checkpoint; the best is kept as model_best.pt (0: none)."""
     log_root: str = "logs"
     """Folder that holds the run folders."""
     run_name: str | None = None
@@ -78,6 +80,7 @@ class TrainConfig:
         check_range("learning_epochs", self.learning_epochs, 1)
         check_range("mini_batches", self.mini_batches, 1)
         check_range("save_interval", self.save_interval, 1)
+        check_range("validation_episodes", self.validation_episodes, 0)
         check_range("learning_rate", self.learning_rate, 0.0, open_low=True)
         check_range("init_std", self.init_std, 0.0, open_low=True)
         check_range("gamma", self.gamma, 0.0, 1.0)

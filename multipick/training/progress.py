@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime
 import math
+import os
 import signal
 import sys
 import time
@@ -41,8 +42,9 @@ class StopRequest:
         if self.requested:
             raise KeyboardInterrupt
         self.requested = True
-        print("\nstopping after this iteration (checkpoint follows); press Ctrl-C again to quit at once",
-              file=sys.stderr, flush=True)  # fmt: skip
+        if os.environ.get("RANK", "0") == "0":
+                print("\nstopping after this iteration (checkpoint follows); press Ctrl-C again to quit at once",
+                  file=sys.stderr, flush=True)  # fmt: skip
 
     def __enter__(self):
         for signum in (signal.SIGINT, signal.SIGTERM):
@@ -85,9 +87,10 @@ class Progress:
         remaining = _clock(min(left)) if left else "?"
         rewards = " ".join(f"{agent} {value:+.2f}" for agent, value in stats["reward"].items())
         total = "" if last is None else f"/{last}"
+        placed = f" placed {stats['bunches_placed']:.2f}" if "collector" in stats["reward"] else ""
         line = (
             f"it {iteration}{total} {_clock(elapsed)} | success {stats['success_rate']:6.1%} "
-            f"collision {stats['collision_rate']:6.1%} | reward {rewards} | "
+            f"collision {stats['collision_rate']:6.1%}{placed} | reward {rewards} | "
             f"{stats['env_steps_per_second']:,.0f} env-steps/s | {remaining} left"
         )
         if self.interactive:

@@ -12,10 +12,16 @@ import torch.distributed as dist
 
 import multipick
 from multipick.training.agent_rows import AgentRowsEnv
-from multipick.training.checkpoint import atomic_write_text, latest_checkpoint
+from multipick.training.checkpoint import (
+    BEST_CHECKPOINT,
+    atomic_write_text,
+    latest_checkpoint,
+    read_checkpoint,
+)
 from multipick.training.config import TrainConfig
 from multipick.training.progress import Progress
 from multipick.training.runner import MultipickRunner
+from multipick.training.validation import Validation
 from multipick.training.workers import Workers
 from tasks import make_task
 
@@ -72,7 +78,13 @@ def run_training(config: TrainConfig, resume: str | Path | None = None, quiet: b
     if workers.rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(json.dumps(config.as_dict(), indent=2, default=str) + "\n", run_dir / "config.json")
-    runner = MultipickRunner(env, train_cfg, workers, str(run_dir), device, run_info)
+    validation = None
+    if config.validation_episodes > 0 and workers.rank == 0:
+        validation = Validation(config.task, config.overrides, config.validation_episodes, device)
+        best = run_dir / BEST_CHECKPOINT
+        if checkpoint is not None and best.is_file():  # a resumed run keeps the best it already had
+            validation.best_success = read_checkpoint(best)["infos"].get("validation", {}).get("success_rate", -1.0)
+    runner = MultipickRunner(env, train_cfg, workers, str(run_dir), device, run_info, validation)
     run_info["rsl_rl"]["obs_groups"] = runner.cfg["obs_groups"]
     if checkpoint is not None:
         runner.load_checkpoint(checkpoint)
@@ -86,7 +98,9 @@ def run_training(config: TrainConfig, resume: str | Path | None = None, quiet: b
     if workers.rank == 0:
         history_path = run_dir / "progress.json"
         earlier = json.loads(history_path.read_text()) if checkpoint is not None and history_path.is_file() else []
-        atomic_write_text(json.dumps(earlier + summary["history"], indent=1) + "\n", history_path)
+        offset = earlier[-1]["seconds"] if earlier else 0.0  # training time counts on across resumes
+        later = [{**record, "seconds": record["seconds"] + offset} for record in summary["history"]]
+        atomic_write_text(json.dumps(earlier + later, indent=1) + "\n", history_path)
         brief = {key: value for key, value in summary.items() if key != "history"}
         atomic_write_text(json.dumps(brief, indent=2) + "\n", run_dir / "summary.json")
     if workers.distributed:

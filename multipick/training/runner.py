@@ -19,8 +19,9 @@ import torch.distributed as dist
 from rsl_rl.runners import OnPolicyRunner
 
 from multipick.training.agent_rows import AgentRowsEnv
-from multipick.training.checkpoint import atomic_save, read_checkpoint
+from multipick.training.checkpoint import BEST_CHECKPOINT, atomic_save, read_checkpoint
 from multipick.training.progress import Progress, StopRequest, iteration_stats
+from multipick.training.validation import Validation
 from multipick.training.workers import Workers
 
 
@@ -34,11 +35,18 @@ class MultipickRunner(OnPolicyRunner):
         log_dir: The run folder (written by rank 0 only).
         device: This worker's device.
         run_info: What a checkpoint records besides the networks (configs, agents, dimensions).
+        validation: Held-out scenes to play at every checkpoint (rank 0), or None.
     """
 
-    def __init__(self, env: AgentRowsEnv, train_cfg: dict, workers: Workers, log_dir: str, device: str, run_info: dict):
+    def __init__(
+        self, env: AgentRowsEnv, train_cfg: dict, workers: Workers, log_dir: str, device: str, run_info: dict,
+        validation: Validation | None = None,
+    ):  # fmt: skip
         self.workers = workers
         self.run_info = run_info
+        self.validation = validation
+        self.validations: list[dict] = []
+        self._saved_at, self._saved_path = None, None
         self.log_file = None
         if workers.rank == 0:
             Path(log_dir).mkdir(parents=True, exist_ok=True)
@@ -170,6 +178,10 @@ class MultipickRunner(OnPolicyRunner):
         summary["iterations"] = self.current_learning_iteration
         summary["seconds"] = time.monotonic() - started
         summary["history"] = history
+        summary["validation"] = self.validations
+        if self.validations:
+            best = max(self.validations, key=lambda v: v["success_rate"])
+            summary["best"] = {"checkpoint": str(Path(self.logger.log_dir) / BEST_CHECKPOINT), **best}
         timed = history[1:] or history  # the first iteration includes compiling the worlds' kernels
         summary["env_steps_per_second"] = sum(r["env_steps_per_second"] for r in timed) / max(1, len(timed))
         if self.logger.writer is not None:
@@ -181,15 +193,36 @@ class MultipickRunner(OnPolicyRunner):
         return summary
 
     def _checkpoint(self) -> str | None:
-        """Checks the workers agree, then rank 0 writes ``model_<iterations done>.pt``."""
+        """Checks the workers agree, then rank 0 writes ``model_<iterations done>.pt`` and validates it.
+
+        A checkpoint that beats every earlier one on the validation scenes is also written as
+        ``model_best.pt``.
+        """
+        it = self.current_learning_iteration
+        if self._saved_at == it:
+            return self._saved_path
         identical = self.parameters_identical()
         if not identical:
             raise RuntimeError("the workers' policy replicas differ after an update; gradients were not averaged")
+        self._saved_at = it
         if self.workers.rank != 0:
             return None
-        path = Path(self.logger.log_dir) / f"model_{self.current_learning_iteration}.pt"
-        self.save(str(path), {"workers_identical": identical, "workers": self.workers.world_size})
-        return str(path)
+        infos = {"workers_identical": identical, "workers": self.workers.world_size}
+        if self.validation is not None:
+            self.alg.eval_mode()
+            result = self.validation.run(self.alg.get_policy(), self.env.agents)
+            self.alg.train_mode()
+            infos["validation"] = {key: result[key] for key in ("episodes", "success_rate", "collision_rate", "timeout_rate", "mean_steps")}
+            self.validations.append({"iteration": it, **infos["validation"]})
+            if self.logger.writer is not None:
+                for key in ("success_rate", "collision_rate", "timeout_rate", "mean_steps"):
+                    self.logger.writer.add_scalar(f"Validation/{key}", result[key], it)
+        path = Path(self.logger.log_dir) / f"model_{it}.pt"
+        self.save(str(path), infos)
+        if self.validation is not None and self.validation.improved(infos["validation"]):
+            self.save(str(Path(self.logger.log_dir) / BEST_CHECKPOINT), infos)
+        self._saved_path = str(path)
+        return self._saved_path
 
     @contextlib.contextmanager
     def _quiet(self):

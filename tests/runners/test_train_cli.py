@@ -6,7 +6,8 @@ import pytest
 
 from runners.cli import main
 
-TINY = ["--eager", "--envs-per-worker", "8", "--train", "steps_per_env=4", "--train", "hidden_dims=(16,16)"]
+TINY = ["--eager", "--envs-per-worker", "8", "--train", "steps_per_env=4", "--train", "hidden_dims=(16,16)",
+        "--train", "validation_episodes=8"]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -63,3 +64,10 @@ def test_export_writes_torchscript_and_onnx(trained_run, tmp_path, capsys):
 def test_resume_with_no_runs_is_a_clear_error(tmp_path, capsys):
     assert main(["train", "--resume", "--log-root", str(tmp_path)]) == 2
     assert "no run to resume" in capsys.readouterr().err
+
+
+def test_a_policy_meets_an_environment_it_was_not_trained_for(trained_run, capsys):
+    argv = ["evaluate", "--checkpoint", str(trained_run), "--episodes", "2", "--set", "observations=minimal"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "observation values" in err

@@ -38,7 +38,8 @@ def train_and_keep(self, *args, **kwargs):
 
 runner.MultipickRunner.train = train_and_keep
 config = TrainConfig(task="dual", envs_per_worker=6, iterations=2, minutes=None, steps_per_env=6, hidden_dims=(16, 16),
-                     learning_epochs=2, mini_batches=2, compile_env=False, log_root=sys.argv[1], run_name="ranks")
+                     learning_epochs=2, mini_batches=2, compile_env=False, log_root=sys.argv[1], run_name="ranks",
+                     validation_episodes=8)
 run_training(config, quiet=True)
 torch.save(captured, os.path.join(sys.argv[1], f"rank{os.environ['RANK']}.pt"))
 """
@@ -63,6 +64,7 @@ torch.save(captured, os.path.join(sys.argv[1], f"rank{os.environ['RANK']}.pt"))
 def test_train_command_launches_two_workers(tmp_path):
     argv = [sys.executable, "-m", "runners.cli", "train", "--task", "pick", "--workers", "2", "--envs-per-worker", "8",
             "--iterations", "2", "--eager", "--train", "steps_per_env=6", "--train", "hidden_dims=(16,16)",
+            "--train", "validation_episodes=8",
             "--log-root", str(tmp_path), "--run", "launched"]  # fmt: skip
     done = subprocess.run(argv, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -78,7 +80,7 @@ def test_ctrl_c_stops_every_worker_after_its_iteration_with_a_checkpoint(tmp_pat
 
     argv = [sys.executable, "-m", "runners.cli", "train", "--task", "pick", "--workers", "2", "--envs-per-worker", "8",
             "--minutes", "5", "--eager", "--train", "steps_per_env=4", "--train", "hidden_dims=(16,16)",
-            "--log-root", str(tmp_path), "--run", "interrupted"]  # fmt: skip
+            "--train", "validation_episodes=8", "--log-root", str(tmp_path), "--run", "interrupted"]  # fmt: skip
     # A terminal's Ctrl-C goes to the whole process group: the launcher and both workers
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     log = tmp_path / "interrupted" / "train.log"

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import onnx
+import pytest
 import torch
 from onnx.reference import ReferenceEvaluator
 
@@ -13,14 +14,19 @@ from multipick.training.export import export_policy
 from multipick.training.run import run_training
 
 
-def test_torchscript_and_onnx_match_the_checkpoint(tiny_config, tmp_path):
-    summary = run_training(tiny_config(task="dual", policy="shared", iterations=1), quiet=True)
+def exported_and_expected(tiny_config, tmp_path, policy_kind: str, seed: int):
+    """Trains a tiny dual policy, exports it, and returns the paths, observation rows and checkpoint actions."""
+    summary = run_training(tiny_config(task="dual", policy=policy_kind, iterations=1), quiet=True)
     policy = Policy.load(summary["checkpoint"])
     paths = export_policy(policy, tmp_path / "export")
-    env = multipick.make_vec_env("dual", num_envs=4, seed=5)
-    obs = env.observations()
+    obs = multipick.make_vec_env("dual", num_envs=4, seed=seed).observations()
     rows = torch.cat([obs["picker"], obs["collector"]])
-    expected = torch.cat(list(policy(obs).values()))
+    return paths, rows, torch.cat(list(policy(obs).values()))
+
+
+@pytest.mark.parametrize("policy_kind", ["shared", "per-role"])
+def test_torchscript_and_onnx_match_the_checkpoint(tiny_config, tmp_path, policy_kind):
+    paths, rows, expected = exported_and_expected(tiny_config, tmp_path, policy_kind, seed=5)
 
     scripted = torch.jit.load(str(paths["torchscript"]))
     assert torch.allclose(scripted(rows).clamp(-1, 1), expected, atol=1e-6)
@@ -32,16 +38,4 @@ def test_torchscript_and_onnx_match_the_checkpoint(tiny_config, tmp_path):
 
     metadata = json.loads(paths["metadata"].read_text())
     assert metadata["agents"] == ["picker", "collector"] and metadata["observation_dim"] == rows.shape[1]
-
-
-def test_per_role_policy_exports_too(tiny_config, tmp_path):
-    summary = run_training(tiny_config(task="dual", policy="per-role", iterations=1), quiet=True)
-    policy = Policy.load(summary["checkpoint"])
-    paths = export_policy(policy, tmp_path / "export")
-    env = multipick.make_vec_env("dual", num_envs=3, seed=6)
-    obs = env.observations()
-    rows = torch.cat([obs["picker"], obs["collector"]])
-    expected = torch.cat(list(policy(obs).values()))
-    assert torch.allclose(torch.jit.load(str(paths["torchscript"]))(rows).clamp(-1, 1), expected, atol=1e-6)
-    (onnx_actions,) = ReferenceEvaluator(onnx.load(str(paths["onnx"]))).run(None, {"obs": rows.numpy()})
-    assert np.allclose(np.clip(onnx_actions, -1, 1), expected.numpy(), atol=1e-5)
+    assert sorted(p.name for p in paths["onnx"].parent.iterdir()) == ["policy.json", "policy.onnx", "policy.pt"]

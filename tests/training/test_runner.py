@@ -6,7 +6,12 @@ import pytest
 import torch
 
 import multipick
-from multipick.training.checkpoint import Policy, checkpoints, read_checkpoint
+from multipick.training.checkpoint import (
+    Policy,
+    checkpoints,
+    read_checkpoint,
+    resolve_checkpoint,
+)
 from multipick.training.run import run_training
 
 
@@ -37,7 +42,7 @@ def test_checkpoint_round_trips_networks_and_normaliser(tiny_config):
     payload = read_checkpoint(summary["checkpoint"])
     normaliser = payload["actor_state_dict"]["obs_normalizer._mean"]
     assert payload["actor_state_dict"]["obs_normalizer.count"] > 0 and normaliser.abs().sum() > 0
-    policy = Policy.load(summary["run_dir"])
+    policy = Policy.load(summary["checkpoint"])
     assert torch.equal(policy.actor.state_dict()["obs_normalizer._mean"], normaliser)
     assert policy.iterations == 2 and policy.task == "pick"
     env = multipick.make_vec_env("pick", num_envs=5, seed=3)
@@ -85,7 +90,8 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_cleanly(tmp_path):
     from pathlib import Path
 
     argv = [sys.executable, "-m", "runners.cli", "train", "--task", "pick", "--envs-per-worker", "8", "--minutes", "5",
-            "--eager", "--train", "steps_per_env=4", "--train", "hidden_dims=(16,16)", "--log-root", str(tmp_path),
+            "--eager", "--train", "steps_per_env=4", "--train", "hidden_dims=(16,16)", "--train", "validation_episodes=8",
+            "--log-root", str(tmp_path),
             "--run", "interrupted"]  # fmt: skip
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     log = Path(tmp_path) / "interrupted" / "train.log"
@@ -100,3 +106,32 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_cleanly(tmp_path):
     assert saved and saved[-1][0] >= 1
     assert read_checkpoint(saved[-1][1])["iter"] == saved[-1][0]
     assert json.loads((tmp_path / "interrupted" / "summary.json").read_text())["stopped"] is True
+
+
+def test_validation_keeps_the_best_checkpoint_and_a_run_folder_resolves_to_it(tiny_config):
+    summary = run_training(tiny_config(iterations=3), quiet=True)
+    validations = summary["validation"]
+    assert [v["iteration"] for v in validations] == [1, 2, 3] and all(v["episodes"] == 8 for v in validations)
+    best = max(validations, key=lambda v: v["success_rate"])
+    assert resolve_checkpoint(summary["run_dir"]).name == "model_best.pt"
+    payload = read_checkpoint(summary["run_dir"])
+    assert payload["infos"]["validation"]["success_rate"] == best["success_rate"]
+    assert payload["iter"] == min(v["iteration"] for v in validations if v["success_rate"] == best["success_rate"])
+
+
+def test_a_failed_checkpoint_write_leaves_the_previous_file_whole(tmp_path, monkeypatch):
+    from multipick.training import checkpoint
+
+    path = tmp_path / "model_1.pt"
+    checkpoint.atomic_save({"weights": torch.ones(3)}, path)
+
+    def disk_full(payload, stream):
+        stream.write(b"half a checkpoint")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(checkpoint.torch, "save", disk_full)
+    with pytest.raises(OSError, match="No space left"):
+        checkpoint.atomic_save({"weights": torch.zeros(3)}, path)
+    monkeypatch.undo()
+    assert torch.equal(torch.load(path, weights_only=True)["weights"], torch.ones(3))
+    assert [p.name for p in tmp_path.iterdir()] == ["model_1.pt"]  # no temporary file left behind

@@ -1,0 +1,54 @@
+"""Held-out validation during training: the deterministic policy on fixed scenes, and the best checkpoint."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+
+import multipick
+from multipick.env.episodes import run_episodes
+
+VALIDATION_SEED_BASE = 900_000_000
+"""Validation scenes are the first episodes of worlds from this seed up: never trained on, never evaluated on."""
+
+
+def deterministic_actions(actor, agents: tuple[str, ...], observations: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """An rsl-rl actor's mean actions, clipped to [-1, 1], for per-agent observations ``(B, D)``.
+
+    Rows are stacked agent after agent, ``(A * B, D)``, and split back per agent.
+    """
+    rows = torch.cat([observations[agent] for agent in agents], dim=0)
+    actions = actor(TensorDict({"policy": rows}, batch_size=[rows.shape[0]]))
+    return dict(zip(agents, actions.clamp(-1.0, 1.0).chunk(len(agents), dim=0)))
+
+
+class Validation:
+    """Plays the current policy on the same ``episodes`` held-out scenes at every checkpoint.
+
+    Args:
+        task: Task name.
+        overrides: Task fields, as training uses them.
+        episodes: Scenes per validation.
+        device: Device of the validation worlds.
+    """
+
+    def __init__(self, task: str, overrides: dict, episodes: int, device: str):
+        self.task, self.overrides, self.episodes, self.device = task, dict(overrides), episodes, device
+        self.best_success = -1.0
+
+    @torch.inference_mode()
+    def run(self, actor, agents: tuple[str, ...]) -> dict:
+        """The policy's summary on the validation scenes (success, collision and timeout rates, …)."""
+        env = multipick.make_vec_env(
+            self.task, num_envs=self.episodes, seed=VALIDATION_SEED_BASE, device=self.device, **self.overrides
+        )
+        env.autoreset = False
+        results = run_episodes(env, lambda obs: deterministic_actions(actor, agents, obs))
+        return results.summary(agents)
+
+    def improved(self, summary: dict) -> bool:
+        """Whether ``summary`` beats every earlier validation (a higher success rate); remembers it if so."""
+        if summary["success_rate"] > self.best_success:
+            self.best_success = summary["success_rate"]
+            return True
+        return False
