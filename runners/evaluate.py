@@ -11,10 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
-import torch
-
 import multipick
-from multipick.env.episodes import run_episodes
+from multipick.env.episodes import EpisodeResults, run_episodes
 from multipick.env.vec_env import REWARD_TERMS
 from multipick.training.checkpoint import Policy, checkpoints
 from multipick.training.validation import VALIDATION_SEED_BASE
@@ -80,7 +78,7 @@ def evaluate(policy: Policy, episodes: int, seed: int, overrides: dict | None = 
         env.autoreset = False
         policy.check_env(env)
         parts.append(run_episodes(env, policy))
-    result = _merge([part.summary(policy.agents) for part in parts], [part.num_episodes for part in parts])
+    result = EpisodeResults.concatenate(parts).summary(policy.agents)
     result.update(checkpoint=policy.path, iterations=policy.iterations, task=policy.task, seed=seed, overrides=overrides)
     return result
 
@@ -116,27 +114,6 @@ def format_curve(curve: dict) -> str:
             f"{point['timeout_rate']:>8.1%} {point['mean_steps']:>7.1f}"
         )
     return "\n".join(lines)
-
-
-def _merge(summaries: list[dict], counts: list[int]) -> dict:
-    """Episode-weighted means of per-batch summaries."""
-    weights = torch.tensor(counts, dtype=torch.float64) / sum(counts)
-
-    def mean(pick):
-        return float(sum(w * pick(s) for w, s in zip(weights.tolist(), summaries)))
-
-    merged = {"episodes": sum(counts)}
-    for key in ("success_rate", "collision_rate", "timeout_rate", "mean_steps", "bunches_placed", "decision_ms_per_step"):
-        merged[key] = mean(lambda s, key=key: s[key])
-    merged["agents"] = {}
-    for agent in summaries[0]["agents"]:
-        terms = {term: mean(lambda s, t=term: s["agents"][agent]["terms"][t]) for term in REWARD_TERMS}
-        merged["agents"][agent] = {
-            "path_length_m": mean(lambda s: s["agents"][agent]["path_length_m"]),
-            "reward": sum(terms.values()),
-            "terms": terms,
-        }
-    return merged
 
 
 def format_table(result: dict) -> str:

@@ -101,9 +101,9 @@ def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
     if args.resume is not None:
         resume = find_run(args.resume, args.log_root or DEFAULTS.log_root)
         config = config_from_dict(json.loads((resume / "config.json").read_text()))
-        config.iterations, config.minutes = args.iterations, args.minutes if args.minutes is not None else config.minutes
-        if args.iterations is not None and args.minutes is None:
-            config.minutes = None
+        config.iterations = args.iterations
+        if args.minutes is not None or args.iterations is not None:
+            config.minutes = args.minutes  # a budget given now replaces the saved one
         config.run_name = resume.name
     else:
         config = TrainConfig()

@@ -30,6 +30,18 @@ class EpisodeResults:
         self.decision_seconds = decision_seconds
         self.steps_taken = steps_taken
 
+    @classmethod
+    def concatenate(cls, parts: list[EpisodeResults]) -> EpisodeResults:
+        """The episodes of several batches as one (world 0's trail is the first batch's)."""
+        agents = parts[0].stats.keys()
+        stats = {
+            agent: {key: torch.cat([part.stats[agent][key] for part in parts]) for key in parts[0].stats[agent]}
+            for agent in agents
+        }
+        return cls(
+            stats, parts[0].trail, sum(p.decision_seconds for p in parts), sum(p.steps_taken for p in parts)
+        )
+
     @property
     def num_episodes(self) -> int:
         """Episodes in the batch."""

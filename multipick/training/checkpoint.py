@@ -11,6 +11,8 @@ import torch
 from rsl_rl.utils import resolve_class
 from tensordict import TensorDict
 
+from multipick.training.validation import deterministic_actions
+
 CHECKPOINT_PATTERN = re.compile(r"^model_(\d+)\.pt$")
 """A run's checkpoints are ``model_<iterations done>.pt``."""
 BEST_CHECKPOINT = "model_best.pt"
@@ -150,7 +152,5 @@ class Policy:
         """Deterministic actions ``(B, n_joints)`` per agent for observations ``(B, D)`` per agent."""
         if set(observations) != set(self.agents):
             raise ValueError(f"the policy was trained for agents {self.agents}, got {tuple(observations)}")
-        from multipick.training.validation import deterministic_actions
-
         observations = {agent: value.to(self.device) for agent, value in observations.items()}
         return deterministic_actions(self.actor, self.agents, observations)
