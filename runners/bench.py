@@ -28,6 +28,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--eager", action="store_true", help="step the batched world without torch.compile (compiled by default)"
     )
+    parser.add_argument(
+        "--recording", action="store_true",
+        help="instead: training env-steps/s of --task with and without recording at its default rate",
+    )  # fmt: skip
+    parser.add_argument(
+        "--iterations", type=int, default=20, help="--recording: training iterations per measurement (default: 20)"
+    )
+    parser.add_argument("--repeats", type=int, default=2, help="--recording: measurements of each setting (default: 2)")
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH")
 
 
@@ -49,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
     # Check the tasks, device and obstacle count here, before any worker process starts
     for task in tasks:
         multipick.make_vec_env(task, num_envs=1, device=args.device, num_obstacles=args.obstacles)
+    if args.recording:
+        return bench_recording(args, tasks)
     # Each configuration runs in a fresh process, as a training run would: compiled kernels and
     # memory of one measurement do not weigh on the next.
     context = multiprocessing.get_context("spawn")
@@ -82,6 +92,77 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, result)
     return 0
+
+
+def bench_recording(args: argparse.Namespace, tasks: list[str]) -> int:
+    """Training throughput with recording on (its default rate) and off, measured alternately, and
+    the share of the recorded runs' wall time the recorder itself took (timed inside it)."""
+    from multipick.training.config import TrainConfig
+
+    if args.iterations < 2 or args.repeats < 1:
+        raise ValueError(f"--iterations={args.iterations} must be >= 2 and --repeats={args.repeats} >= 1")
+    every = TrainConfig().record_every
+    context = multiprocessing.get_context("spawn")
+    rows = []
+    with context.Pool(1, maxtasksperchild=1) as pool:
+        for task in tasks:
+            runs: dict[int, list[dict]] = {every: [], 0: []}
+            for _ in range(args.repeats):
+                for record_every in (0, every):
+                    runs[record_every].append(
+                        pool.apply(measure_training, (task, record_every, args.iterations, not args.eager, args.threads))
+                    )
+            off = float(np.median([r["env_steps_per_s"] for r in runs[0]]))
+            on = float(np.median([r["env_steps_per_s"] for r in runs[every]]))
+            share = sum(r["recording_seconds"] for r in runs[every]) / sum(r["seconds"] for r in runs[every])
+            rows.append({
+                "task": task, "record_every": every, "env_steps_per_s_off": off, "env_steps_per_s_on": on,
+                "slowdown": 1.0 - on / off, "recording_share": share,
+                "episodes_recorded": sum(r["episodes_recorded"] for r in runs[every]), "runs_off": runs[0], "runs_on": runs[every],
+            })  # fmt: skip
+    print(f"training env-steps/s, median of {args.repeats} runs of {args.iterations} iterations each")
+    print(f"{'task':<9}{'no recording':>14}{f'every {every} its':>16}{'slowdown':>10}{'recorder time':>15}{'episodes':>10}")
+    for row in rows:
+        print(
+            f"{row['task']:<9}{row['env_steps_per_s_off']:>14,.0f}{row['env_steps_per_s_on']:>16,.0f}{row['slowdown']:>10.1%}"
+            f"{row['recording_share']:>15.2%}{row['episodes_recorded']:>10}"
+        )
+    if args.json:
+        write_json(args.json, {"iterations": args.iterations, "repeats": args.repeats, "compiled": not args.eager, "rows": rows})
+    return 0
+
+
+def measure_training(task: str, record_every: int, iterations: int, compile: bool, threads: int | None = None) -> dict:
+    """A training run on its defaults, recording every ``record_every`` iterations (0: never):
+    env-steps/s, wall seconds, and the seconds spent recording."""
+    import tempfile
+
+    from multipick.recording.training import training_recorder
+    from multipick.training.config import TrainConfig
+    from multipick.training.run import run_training
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    recorders = []
+
+    def keep(*args):
+        recorder = training_recorder(*args)
+        recorders.append(recorder)
+        return recorder
+
+    with tempfile.TemporaryDirectory() as root:
+        config = TrainConfig(
+            task=task, iterations=iterations, minutes=None, compile_env=compile, record_every=record_every,
+            validation_episodes=0, save_interval=10 * iterations, log_root=root, run_name="bench",
+        )  # fmt: skip
+        summary = run_training(config, quiet=True, observer_factory=keep)
+    recorder = recorders[0]
+    return {
+        "env_steps_per_s": summary["env_steps_per_second"],
+        "seconds": summary["seconds"],
+        "recording_seconds": 0.0 if recorder is None else recorder.seconds,
+        "episodes_recorded": 0 if recorder is None else recorder.episodes_written,
+    }
 
 
 def measure_batched(

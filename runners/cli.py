@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from runners import bench, evaluate, export, library, play, train
+from runners import bench, evaluate, export, library, play, replay, train
 
 COMMANDS = {
     "train": (train, "train the agents with PPO (rsl-rl), in one process or several rollout workers"),
     "play": (play, "run episodes and print their outcome and reward breakdown"),
     "evaluate": (evaluate, "evaluate a trained policy on held-out scenes: success, collisions, steps, path, reward terms"),
+    "replay": (replay, "open recordings in the Rerun viewer, or summarise or verify them"),
     "export": (export, "export a trained policy to TorchScript and ONNX for a robot computer"),
     "bench": (bench, "measure env-steps/s of the batched world and the PettingZoo loop"),
     "library": (library, "plan the collection path library once and measure the planning time it saves"),

@@ -20,6 +20,8 @@ from runners.play import parse_overrides
 
 # Worlds stepped at once; more episodes run in several batches.
 BATCH = 1024
+# Episodes --record keeps by default.
+RECORDED_EPISODES = 20
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,6 +38,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="evaluate every checkpoint of the run folder: success rate against training wall time",
     )  # fmt: skip
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH")
+    parser.add_argument("--record", metavar="FILE.rrd", help="record episodes into a Rerun file (see multipick replay)")
+    parser.add_argument(
+        "--record-episodes", type=int, default=RECORDED_EPISODES, metavar="N",
+        help=f"how many of the episodes --record keeps, the first ones (default: {RECORDED_EPISODES})",
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -46,13 +53,30 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--seed={args.seed} must be >= 0 with seed + episodes <= {VALIDATION_SEED_BASE:,} (validation and training seeds lie above)"
         )
+    if args.record and args.curve:
+        raise ValueError("--record records one evaluation; it does not combine with --curve")
+    if args.record_episodes < 1:
+        raise ValueError(f"--record-episodes={args.record_episodes} must be >= 1")
     if args.curve:
         result = learning_curve(Path(args.checkpoint), args.episodes, args.seed, parse_overrides(args.set), args.device)
         print(format_curve(result))
     else:
         policy = Policy.load(args.checkpoint, device=args.device)
-        result = evaluate(policy, args.episodes, args.seed, parse_overrides(args.set), args.device)
+        recording = None
+        if args.record:
+            from multipick.recording.episode_file import EpisodeFile
+
+            source = {"kind": "evaluate", "task": policy.task, "overrides": {**policy.overrides, **parse_overrides(args.set)},
+                      "policy": str(policy.path), "seed": args.seed}  # fmt: skip
+            recording = EpisodeFile(args.record, source, limit=args.record_episodes)
+        try:
+            result = evaluate(policy, args.episodes, args.seed, parse_overrides(args.set), args.device, recording)
+        finally:
+            if recording is not None:
+                recording.close()
         print(format_table(result))
+        if recording is not None:
+            print(f"recorded {recording.episodes} episodes: {args.record} (multipick replay {args.record})")
     if args.json:
         from runners.bench import write_json
 
@@ -60,7 +84,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def evaluate(policy: Policy, episodes: int, seed: int, overrides: dict | None = None, device: str = "cpu") -> dict:
+def evaluate(
+    policy: Policy, episodes: int, seed: int, overrides: dict | None = None, device: str = "cpu", recording=None
+) -> dict:
     """The policy's success rate, collision rate, mean steps, path length, reward terms and decision time.
 
     Args:
@@ -69,6 +95,7 @@ def evaluate(policy: Policy, episodes: int, seed: int, overrides: dict | None = 
         seed: Episode ``i`` is world ``seed + i``'s first episode.
         overrides: Task fields changed from the checkpoint's.
         device: Torch device of the worlds.
+        recording: An ``EpisodeFile`` that records the first episodes, or None.
     """
     overrides = {**policy.overrides, **(overrides or {})}
     parts = []
@@ -77,6 +104,8 @@ def evaluate(policy: Policy, episodes: int, seed: int, overrides: dict | None = 
         env = multipick.make_vec_env(policy.task, num_envs=count, seed=seed + first, device=device, **overrides)
         env.autoreset = False
         policy.check_env(env)
+        if recording is not None:
+            recording.watch(env)
         parts.append(run_episodes(env, policy))
     result = EpisodeResults.concatenate(parts).summary(policy.agents)
     result.update(checkpoint=policy.path, iterations=policy.iterations, task=policy.task, seed=seed, overrides=overrides)

@@ -35,6 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--set", action="append", default=[], metavar="FIELD=VALUE", help="override a task field, e.g. --set num_obstacles=4"
     )
+    parser.add_argument("--record", metavar="FILE.rrd", help="record every episode into a Rerun file (see multipick replay)")
     parser.add_argument(
         "--svg", metavar="PATH", help="write a picture of episode 0's end as SVG (from the side; from above with two arms)"
     )
@@ -68,7 +69,20 @@ def run(args: argparse.Namespace) -> int:
         generator = torch.Generator().manual_seed(args.seed)
         act = lambda obs: {agent: torch.rand(B, env.action_dim, generator=generator) * 2 - 1 for agent in env.agents}  # noqa: E731
     start_points = env.world.joint_points[0].clone()
-    results = run_episodes(env, act)
+    recording = None
+    if args.record:
+        from multipick.recording.episode_file import EpisodeFile
+
+        name = "trained" if policy is not None else ("scripted" if args.scripted else "random")
+        source = {"kind": "play", "task": task, "overrides": overrides, "policy": str(policy.path) if policy else name,
+                  "seed": args.seed}  # fmt: skip
+        recording = EpisodeFile(args.record, source)
+        recording.watch(env)
+    try:
+        results = run_episodes(env, act)
+    finally:
+        if recording is not None:
+            recording.close()
     stats, outcome = results.stats, results.outcomes()
 
     # Table: one row per shown episode and agent, then the summary over all episodes
@@ -101,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
         from_above = env.world.num_arms > 1  # two arms side by side read best from above
         write_svg(args.svg, side_view_svg(env.world, 0, start_points, results.trail, title, from_above=from_above))
         print(f"wrote {args.svg}")
+    if recording is not None:
+        print(f"recorded {recording.episodes} episodes: {args.record} (multipick replay {args.record})")
     return 0
 
 

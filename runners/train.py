@@ -51,6 +51,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--train", action="append", default=[], metavar="FIELD=VALUE",
         help="override a training field, e.g. --train steps_per_env=24 (fields: see TrainConfig)",
     )  # fmt: skip
+    parser.add_argument(
+        "--record-every", type=int, default=None, metavar="K",
+        help=f"record episodes into <run>/recordings/ every K iterations, 0 for none (default: {DEFAULTS.record_every})",
+    )  # fmt: skip
+    parser.add_argument(
+        "--record-worlds", type=int, default=None, metavar="W",
+        help=f"worlds of each worker recorded then (default: {DEFAULTS.record_worlds})",
+    )  # fmt: skip
     parser.add_argument("--eager", action="store_true", help="step the worlds without torch.compile")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     parser.add_argument("--worker-launch", default=None, help=argparse.SUPPRESS)  # set by the launcher for its workers
@@ -75,9 +83,10 @@ def run(args: argparse.Namespace) -> int:
         summary_path = Path(resume or Path(config.log_root) / config.run_name) / "summary.json"
         summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
     else:
+        from multipick.recording.training import training_recorder
         from multipick.training.run import run_training
 
-        summary = run_training(config, resume=resume, quiet=args.quiet)
+        summary = run_training(config, resume=resume, quiet=args.quiet, observer_factory=training_recorder)
         if worker and (args.worker_launch or int(os.environ.get("RANK", "0")) != 0):
             return 0  # the launcher reports
     if summary is not None:
@@ -110,6 +119,7 @@ def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
         for name, value in (
             ("task", args.task), ("envs_per_worker", args.envs_per_worker), ("seed", args.seed),
             ("device", args.device), ("policy", args.policy), ("run_name", args.run), ("log_root", args.log_root),
+            ("record_every", args.record_every), ("record_worlds", args.record_worlds),
         ):  # fmt: skip
             if value is not None:
                 setattr(config, name, value)
@@ -129,6 +139,9 @@ def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
             from multipick.training.run import default_run_name
 
             config.run_name = default_run_name(config)
+        from multipick.recording.training import new_recording_id
+
+        config.recording_id = new_recording_id(config.run_name)
     config.validate()
     from tasks import make_task
 
@@ -215,3 +228,5 @@ def report(summary: dict) -> None:
     print(f"evaluate it: multipick evaluate --checkpoint {checkpoint} --episodes 1000 --seed 7")
     print(f"replay it:   multipick play --checkpoint {checkpoint} --episodes 5")
     print(f"continue:    multipick train --resume {summary['run_dir']}")
+    if (Path(summary["run_dir"]) / "recordings").is_dir():
+        print(f"recordings:  multipick replay {summary['run_dir']} (--web without a display, --summary, --verify)")

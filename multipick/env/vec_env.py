@@ -23,6 +23,12 @@ class VecEnv:
     on a step where worlds finish, ``infos[agent]["episode"]`` holds per-world episode statistics with
     a ``done`` mask. :meth:`critic_state` is the global state for a centralised critic.
 
+    Every callable in :attr:`step_observers` is called once per step, after the move, the rewards and
+    the task's events and before finished worlds reset, as ``observer(env, action, targets, terms,
+    episode)``: the clipped actions ``(B, A, n)``, the targets the step was rewarded against
+    ``(B, A, 3)``, the reward terms ``(B, A, T)`` and the episode statistics of the worlds ending now
+    (a dict with a ``done`` mask, or None). Recorders use it to see an episode's last state.
+
     Args:
         task: The task.
         num_envs: Number of worlds ``B``.
@@ -44,6 +50,7 @@ class VecEnv:
         self.num_envs = num_envs
         self.device = torch.device(device)
         self.autoreset = autoreset
+        self.compiled = compile
         self.world = World(
             task.make_arms(), task.roles, config.scene, num_envs, seed=seed, device=self.device, compile=compile,
             start_holding=task.start_holding,
@@ -64,6 +71,7 @@ class VecEnv:
         self.last_action = torch.zeros(B, A, n, device=dev)
         self.episode_terms = torch.zeros(B, A, len(REWARD_TERMS), device=dev)
         self.path_length = torch.zeros(B, A, device=dev)
+        self.step_observers: list = []
         self.task.reset_idx(self.world, torch.arange(B, device=dev))
         self.targets = self._task_targets(self.world)  # (B, A, 3) each agent's current target
         self._restart_targets(torch.ones(B, A, dtype=torch.bool, device=dev))
@@ -94,6 +102,24 @@ class VecEnv:
         ids = torch.arange(self.num_envs, device=self.device) if env_ids is None else env_ids.to(self.device)
         if seed is not None:
             self.world.reseed(ids, torch.arange(ids.numel(), device=self.device) + int(seed))
+        self._reset_idx(ids)
+        return self.observations(), self._infos(None, None)
+
+    def reset_to_episodes(self, world_seeds: torch.Tensor, episodes: torch.Tensor):
+        """Restarts world ``i`` in episode ``episodes[i]`` of the stream seeded ``world_seeds[i]``: the scene
+        that world saw in that episode, whatever batch it ran in (how recordings are re-simulated).
+
+        Args:
+            world_seeds: ``(num_envs,)`` int64.
+            episodes: ``(num_envs,)`` int64, 0 for a stream's first episode.
+
+        Returns:
+            ``(obs, infos)``.
+        """
+        ids = torch.arange(self.num_envs, device=self.device)
+        if world_seeds.shape != (self.num_envs,) or episodes.shape != (self.num_envs,):
+            raise ValueError(f"reset_to_episodes needs one seed and one episode index per world ({self.num_envs})")
+        self.world.reseed(ids, world_seeds, episodes)
         self._reset_idx(ids)
         return self.observations(), self._infos(None, None)
 
@@ -128,10 +154,12 @@ class VecEnv:
 
         Returns:
             ``(obs, rewards, terminations, truncations, infos)``, dicts keyed by agent.
+
+        Raises:
+            ValueError: for a missing agent, an action of the wrong shape, or a NaN or infinite value.
         """
         world, cfg = self.world, self.config.rewards
-        action = torch.stack([actions[agent] for agent in self.agents], dim=1).to(self.device, torch.float32)
-        action = action.clamp(-1.0, 1.0)  # (B, A, n)
+        action = self._checked_actions(actions).clamp(-1.0, 1.0)  # (B, A, n)
 
         # Move, remembering the contact geometry the action was chosen in
         capsules_before = world.link_capsules
@@ -179,6 +207,8 @@ class VecEnv:
             episode = self._episode_stats(done, success, crashed)
         self.targets = self._task_targets(world)
         self._restart_targets((self.targets != targets).any(dim=-1))
+        for observer in self.step_observers:
+            observer(self, action, targets, step_terms, episode)
         if self.autoreset and episode is not None:
             self._reset_idx(done.nonzero(as_tuple=True)[0])
 
@@ -187,6 +217,22 @@ class VecEnv:
         terminations = {agent: terminated for agent in self.agents}
         truncations = {agent: truncated for agent in self.agents}
         return observations, rewards, terminations, truncations, self._infos(step_terms, episode)
+
+    def _checked_actions(self, actions: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The actions as one ``(B, A, n)`` float32 tensor, rejected when malformed."""
+        expected = (self.num_envs, self.action_dim)
+        missing = [agent for agent in self.agents if agent not in actions]
+        if missing:
+            raise ValueError(f"actions lack agents {missing}; step needs one (B, n_joints) tensor per agent of {list(self.agents)}")
+        for agent in self.agents:
+            shape = tuple(actions[agent].shape)
+            if shape != expected:
+                raise ValueError(f"action for {agent!r} has shape {shape}; expected {expected} (worlds, joints)")
+        action = torch.stack([torch.as_tensor(actions[agent]) for agent in self.agents], dim=1).to(self.device, torch.float32)
+        if not bool(torch.isfinite(action).all()):
+            bad = [agent for a, agent in enumerate(self.agents) if not bool(torch.isfinite(action[:, a]).all())]
+            raise ValueError(f"actions for {bad} hold NaN or infinite values; actions must be finite (values outside [-1, 1] are clipped)")
+        return action
 
     # ------------------------------------------------------------------ outputs
     def observations(self) -> dict[str, torch.Tensor]:

@@ -140,8 +140,9 @@ def _closest_segment_parameter(a: torch.Tensor, b: torch.Tensor, h: torch.Tensor
     excess of ``p = a + t b`` over the slabs, is monotone and piecewise linear with breakpoints
     where ``a_k + t b_k = ±h_k``. The root is bracketed between consecutive breakpoints (clamped
     to [0, 1]); there f' is one linear piece, whose root follows exactly from its value and slope
-    at the middle of the bracket. ``e`` is exactly 0 inside a slab, so plateaus of f (segments
-    crossing the box or running parallel to a face) give exact zeros, not rounding noise.
+    at the middle of the bracket. ``e`` is exactly 0 inside a slab, so on plateaus of f (segments
+    crossing the box or running parallel to a face) the distance is zero up to rounding (the root
+    may land on the face where the segment enters, ~1e-16 m off in float64).
 
     Args:
         a: Segment start in the box frame, (3, *batch).

@@ -81,6 +81,12 @@ class Arm:
         self.n_joints = len(self.joint_names)
         if self.n_joints == 0:
             raise ValueError(f"the chain to {tool_link!r} has no moving joint")
+        off_path = [name for name in _moving_joints(urdf) if name not in self.joint_names]
+        if off_path:
+            raise ValueError(
+                f"the URDF is not a serial chain to {tool_link!r}: moving joints {off_path} lie off the path from the "
+                "root to the tool link; make them fixed or remove them"
+            )
         lower, upper = self.chain.get_joint_limits()
         self.joint_lower = torch.tensor(lower, dtype=torch.float32, device=self.device)  # (n,)
         self.joint_upper = torch.tensor(upper, dtype=torch.float32, device=self.device)  # (n,)
@@ -329,7 +335,7 @@ class Arm:
         wrist_x = reach_x.unsqueeze(-1) - a4 * torch.cos(phi)  # (..., 2, P)
         wrist_y = height[..., None, None] - a4 * torch.sin(phi)  # (..., 1, P)
         cos3 = (wrist_x**2 + wrist_y**2 - a2**2 - a3**2) / (2 * a2 * a3)
-        reachable = cos3.abs() <= 1.0
+        reachable = cos3.abs() <= 1.0 + REACH_ROUNDING  # a straight elbow rounds to 1 + 1 ulp in float32
         elbow = torch.acos(cos3.clamp(-1.0, 1.0))
         theta3 = torch.stack((elbow, -elbow), dim=-1)  # (..., 2, P, 2)
         theta2 = torch.atan2(wrist_y, wrist_x).unsqueeze(-1) - torch.atan2(
@@ -408,6 +414,17 @@ class Arm:
             dh=self.dh,
             device=device,
         )
+
+def _moving_joints(urdf: str) -> list[str]:
+    """Names of the URDF's joints that move (every type but ``fixed``)."""
+    import xml.etree.ElementTree as ElementTree
+
+    return [joint.get("name") for joint in ElementTree.fromstring(urdf).iter("joint") if joint.get("type") != "fixed"]
+
+
+REACH_ROUNDING = 1e-6
+"""How far the elbow's cosine may round past 1 and the point still count as reachable (float32)."""
+
 
 def _clean(value: float) -> float:
     """An offset entry with rounding noise (like cos 90°) snapped to 0, ±1."""

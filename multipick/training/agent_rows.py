@@ -101,8 +101,9 @@ class EpisodeTotals:
     def __init__(self, agents: tuple[str, ...], device: torch.device):
         self.agents = agents
         self.device = device
-        # counts: episodes, successes, collisions, steps, bunches placed, then per agent its summed reward
-        self.totals = torch.zeros(5 + len(agents), dtype=torch.float64, device=device)
+        # counts: episodes, successes, collisions, steps, bunches placed, then per agent its summed
+        # reward, then per agent and term the summed term
+        self.totals = torch.zeros(5 + len(agents) * (1 + len(REWARD_TERMS)), dtype=torch.float64, device=device)
 
     def add(self, infos: dict) -> dict[str, torch.Tensor]:
         """Adds the episodes ending this step; returns their per-episode values for rsl-rl's logger."""
@@ -114,7 +115,7 @@ class EpisodeTotals:
             "Episode/steps": first["steps"][done].float(),
             "Episode/bunches_placed": first["bunches_placed"][done].float(),
         }
-        returns = []
+        returns, term_sums = [], []
         for agent in self.agents:
             episode = infos[agent]["episode"]
             total = torch.zeros_like(log["Episode/success"])
@@ -122,18 +123,19 @@ class EpisodeTotals:
                 value = episode[term][done]
                 log[f"Reward/{agent}/{term}"] = value
                 total = total + value
+                term_sums.append(value.sum())
             log[f"Reward/{agent}/total"] = total
             log[f"Episode/{agent}_path_length"] = episode["path_length"][done]
             returns.append(total.sum())
         counts = torch.stack(
             [done.sum(), log["Episode/success"].sum(), log["Episode/collision"].sum(), log["Episode/steps"].sum(),
-             log["Episode/bunches_placed"].sum(), *returns]
+             log["Episode/bunches_placed"].sum(), *returns, *term_sums]
         ).to(torch.float64)  # fmt: skip
         self.totals += counts
         return log
 
     def pop(self) -> torch.Tensor:
-        """The totals since the last call ``(5 + A,)``, then cleared."""
+        """The totals since the last call ``(5 + A * (1 + len(REWARD_TERMS)),)``, then cleared."""
         totals = self.totals.clone()
         self.totals.zero_()
         return totals

@@ -97,7 +97,11 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as error:  # torch raises many kinds for a damaged file
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise ValueError(f"{path} is not a readable checkpoint ({reason[:120]})") from None
+        if len(reason) < 12:  # torch's unpickler can say as little as a byte value
+            reason = f"{type(error).__name__}: {reason}"
+        raise ValueError(
+            f"{path} is not a readable checkpoint: truncated, damaged or not a torch file ({reason[:120]})"
+        ) from None
     infos = payload.get("infos") if isinstance(payload, dict) else None
     if not isinstance(infos, dict) or "train_config" not in infos or "actor_state_dict" not in payload:
         raise ValueError(f"{path} is not a multipick checkpoint (no training config or actor inside)")

@@ -66,6 +66,12 @@ class TrainConfig:
     """Iterations between checkpoints (one is always written at the end)."""
     validation_episodes: int = 512
     """Held-out scenes the deterministic policy plays at every checkpoint; the best is kept as model_best.pt (0: none)."""
+    record_every: int = 10
+    """Iterations between the episodes each worker records into ``<run>/recordings/worker-<rank>.rrd`` (0: no recording)."""
+    record_worlds: int = 2
+    """Worlds of each worker whose next episode is recorded every ``record_every`` iterations."""
+    recording_id: str | None = None
+    """Rerun recording id shared by every worker's file, so the viewer merges them (set when the run starts)."""
     log_root: str = "logs"
     """Folder that holds the run folders."""
     run_name: str | None = None
@@ -81,6 +87,8 @@ class TrainConfig:
         check_range("mini_batches", self.mini_batches, 1)
         check_range("save_interval", self.save_interval, 1)
         check_range("validation_episodes", self.validation_episodes, 0)
+        check_range("record_every", self.record_every, 0)
+        check_range("record_worlds", self.record_worlds, 1)
         check_range("learning_rate", self.learning_rate, 0.0, open_low=True)
         check_range("init_std", self.init_std, 0.0, open_low=True)
         check_range("gamma", self.gamma, 0.0, 1.0)

@@ -11,6 +11,8 @@ import time
 
 import torch
 
+from multipick.env.vec_env import REWARD_TERMS
+
 
 def iteration_stats(totals: torch.Tensor, agents: tuple[str, ...], env_steps_per_second: float) -> dict:
     """The progress figures of one iteration from the summed episode totals of every worker."""
@@ -25,6 +27,11 @@ def iteration_stats(totals: torch.Tensor, agents: tuple[str, ...], env_steps_per
         "env_steps_per_second": env_steps_per_second,
     }
     stats["reward"] = {agent: float(totals[5 + i]) * per for i, agent in enumerate(agents)}
+    first_term, T = 5 + len(agents), len(REWARD_TERMS)
+    stats["reward_terms"] = {
+        agent: {term: float(totals[first_term + i * T + t]) * per for t, term in enumerate(REWARD_TERMS)}
+        for i, agent in enumerate(agents)
+    }
     return stats
 
 

@@ -34,13 +34,17 @@ def world_seed(config: TrainConfig, rank: int) -> int:
     return TRAINING_SEED_BASE + config.seed * 1_000_000 + rank * config.envs_per_worker
 
 
-def run_training(config: TrainConfig, resume: str | Path | None = None, quiet: bool = False) -> dict:
+def run_training(
+    config: TrainConfig, resume: str | Path | None = None, quiet: bool = False, observer_factory=None
+) -> dict:
     """Trains one worker's share of a run; every worker of a distributed run calls it.
 
     Args:
         config: The run (its ``run_name`` must be set for a distributed run so all workers agree).
         resume: A run folder to continue from its latest checkpoint.
         quiet: No progress line.
+        observer_factory: ``observer_factory(config, vec_env, rank, run_dir, first_iteration)`` →
+            a ``TrainingObserver`` or None, made once the worlds exist (a recorder, say).
 
     Returns:
         The summary of :meth:`MultipickRunner.train` plus ``run_dir``.
@@ -88,12 +92,18 @@ def run_training(config: TrainConfig, resume: str | Path | None = None, quiet: b
     run_info["rsl_rl"]["obs_groups"] = runner.cfg["obs_groups"]
     if checkpoint is not None:
         runner.load_checkpoint(checkpoint)
+    if observer_factory is not None:
+        observer = observer_factory(config, vec, workers.rank, run_dir, runner.current_learning_iteration)
+        if observer is not None:
+            runner.observers.append(observer)
     progress = Progress() if workers.rank == 0 and not quiet else None
     try:
         summary = runner.train(config.iterations, config.minutes, progress)
     finally:
         if progress is not None:
             progress.close()
+        for observer in runner.observers:
+            observer.close()
     summary["run_dir"] = str(run_dir)
     if workers.rank == 0:
         history_path = run_dir / "progress.json"

@@ -13,6 +13,7 @@ import math
 import os
 import time
 from pathlib import Path
+from typing import Protocol
 
 import torch
 import torch.distributed as dist
@@ -23,6 +24,16 @@ from multipick.training.checkpoint import BEST_CHECKPOINT, atomic_save, read_che
 from multipick.training.progress import Progress, StopRequest, iteration_stats
 from multipick.training.validation import Validation
 from multipick.training.workers import Workers
+
+
+class TrainingObserver(Protocol):
+    """Something that follows a run iteration by iteration (a recorder, say)."""
+
+    def on_iteration(self, record: dict) -> None:
+        """Called on every worker after each iteration with its figures (see ``progress.iteration_stats``)."""
+
+    def close(self) -> None:
+        """Called once when training ends, however it ends."""
 
 
 class MultipickRunner(OnPolicyRunner):
@@ -48,6 +59,7 @@ class MultipickRunner(OnPolicyRunner):
         self.validations: list[dict] = []
         self._saved_at, self._saved_path = None, None
         self.log_file = None
+        self.observers: list[TrainingObserver] = []
         if workers.rank == 0:
             Path(log_dir).mkdir(parents=True, exist_ok=True)
             self.log_file = open(Path(log_dir) / "train.log", "a", encoding="utf-8")  # noqa: SIM115
@@ -166,6 +178,8 @@ class MultipickRunner(OnPolicyRunner):
                 history.append(record)
                 if progress is not None:
                     progress.update(record, last, deadline)
+                for observer in self.observers:
+                    observer.on_iteration(record)
 
                 # Stop together: budget spent or a signal on any worker
                 out_of_time = deadline is not None and time.monotonic() >= deadline

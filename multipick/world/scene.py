@@ -108,7 +108,7 @@ def sample_bunches(
         if bool(chosen.all()):
             hold = stems - torch.tensor([0.0, 0.0, config.hold_drop], device=device)
             return stems, hold, goal_q
-    raise RuntimeError(
+    raise ValueError(
         f"no reachable bunch found after {_TARGET_ROUNDS * count} candidates; the target region "
         "(target_radius, target_azimuth_deg, target_elevation_deg) lies outside the arms' common "
         "workspace, or bunch_spacing / arm_clearance leave no room"

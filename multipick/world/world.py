@@ -157,10 +157,17 @@ class World:
         self.reset_idx(torch.arange(B, device=dev))
 
     # ------------------------------------------------------------------ resets
-    def reseed(self, env_ids: torch.Tensor, seeds: torch.Tensor) -> None:
-        """Gives worlds new seeds and restarts their episode count (the next reset is episode 0)."""
+    def reseed(self, env_ids: torch.Tensor, seeds: torch.Tensor, episodes: torch.Tensor | None = None) -> None:
+        """Gives worlds new seeds and restarts their episode count.
+
+        Args:
+            env_ids: The worlds, ``(m,)``.
+            seeds: Their new seeds, ``(m,)``.
+            episodes: The episode index of each stream that their next reset draws, ``(m,)``
+                (default 0: the stream's first episode).
+        """
         self.world_seed[env_ids] = seeds.to(self.device, torch.int64)
-        self.episode[env_ids] = 0
+        self.episode[env_ids] = 0 if episodes is None else episodes.to(self.device, torch.int64)
 
     def reset_idx(self, env_ids: torch.Tensor) -> None:
         """Draws new scenes for the given worlds and puts their arms in the episode's start pose.
@@ -435,6 +442,11 @@ class World:
         depth = torch.where(inside, radius + axis_depth, depth)
         penetration = torch.zeros(self.num_worlds, self.num_arms, device=self.device)
         return penetration.index_put_((w, a), depth, accumulate=True)
+
+    def arm_geometry(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joint points ``(m, A, n + 1, 3)`` and link capsule segments ``(m, A, L, 2, 3)`` of the
+        configurations ``q`` ``(m, A, n)``, without touching the world's state."""
+        return self._kinematics(q.to(self.device))
 
     # ------------------------------------------------------------------ internals
     def _kinematics(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

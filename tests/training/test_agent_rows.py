@@ -3,6 +3,7 @@
 import torch
 
 import multipick
+from multipick.env.vec_env import REWARD_TERMS
 from multipick.training.agent_rows import AgentRowsEnv
 
 
@@ -57,4 +58,5 @@ def test_time_outs_mark_truncated_worlds_and_episode_log_counts_them():
     totals = env.episode_totals.pop()
     assert totals[0] == 4 and totals[1] == 0  # four episodes, none a success
     assert torch.allclose(totals[5], log["Reward/picker/total"].sum().double())
+    assert torch.allclose(totals[6:11], torch.stack([log[f"Reward/picker/{t}"].sum() for t in REWARD_TERMS]).double())
     assert env.episode_totals.pop().abs().sum() == 0  # cleared
