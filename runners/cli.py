@@ -44,6 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"multipick {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the output went to a pipe that closed early (``| head``)
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

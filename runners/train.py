@@ -22,6 +22,8 @@ from runners.play import parse_overrides
 DEFAULTS = TrainConfig()
 WORKER_SHUTDOWN_SECONDS = 300
 """How long the launcher waits, after Ctrl-C, for the workers to save before it kills them."""
+WORKER_RESTARTS = 3
+"""Default times the launcher restarts the workers after one fails (elastic restarts)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,6 +63,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument("--eager", action="store_true", help="step the worlds without torch.compile")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument(
+        "--max-restarts", type=int, default=WORKER_RESTARTS, metavar="N",
+        help="with --workers: restart the workers up to N times after one fails; they resume from the run's latest "
+        f"checkpoint (default: {WORKER_RESTARTS})",
+    )  # fmt: skip
     parser.add_argument("--worker-launch", default=None, help=argparse.SUPPRESS)  # set by the launcher for its workers
     group = parser.add_argument_group("several machines (passed to the torch.distributed.run launcher)")
     group.add_argument("--nnodes", type=int, default=1, help="machines in the run (default: 1)")
@@ -76,6 +83,11 @@ def run(args: argparse.Namespace) -> int:
         launch = json.loads(Path(args.worker_launch).read_text())
         config, resume = config_from_dict(launch["config"]), launch["resume"]
         args.quiet = launch["quiet"]
+        restart = int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0"))
+        if restart > 0:
+            resume = restarted(config, launch, restart)
+            if resume is None:
+                return 0  # the run had already finished when a worker failed
     else:
         config, resume = build_config(args)
     if not worker and (args.workers > 1 or args.nnodes > 1):
@@ -102,6 +114,8 @@ def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
     """
     if args.workers < 1:
         raise ValueError(f"--workers={args.workers} must be >= 1")
+    if args.max_restarts < 0:
+        raise ValueError(f"--max-restarts={args.max_restarts} must be >= 0")
     if args.nnodes < 1 or not 0 <= args.node_rank < args.nnodes:
         raise ValueError(f"--nnodes={args.nnodes} and --node-rank={args.node_rank} need 0 <= node-rank < nnodes")
     if args.nnodes > 1 and not args.master_addr:
@@ -152,6 +166,26 @@ def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
     return config, resume
 
 
+def restarted(config: TrainConfig, launch: dict, restart: int) -> Path | None:
+    """After an elastic restart: the run folder to resume from its latest checkpoint, with the budget
+    that was left (``config`` is changed in place); None when nothing is left to do."""
+    import time
+
+    from multipick.training.checkpoint import checkpoints
+
+    run_dir = Path(launch["resume"] or Path(config.log_root) / config.run_name)
+    saved = checkpoints(run_dir)
+    done = saved[-1][0] if saved else launch["first_iteration"]
+    if config.iterations is not None:
+        config.iterations = launch["first_iteration"] + config.iterations - done
+        if config.iterations <= 0:
+            return None
+    if config.minutes is not None:
+        config.minutes = max(config.minutes - (time.time() - launch["started"]) / 60.0, 1e-3)
+    print(f"workers restarted ({restart}): resuming {run_dir} from iteration {done}", file=sys.stderr)
+    return run_dir if saved else launch["resume"]
+
+
 def config_from_dict(values: dict) -> TrainConfig:
     """A training config from its JSON form."""
     values = dict(values)
@@ -189,7 +223,15 @@ def launch_workers(args: argparse.Namespace, config: TrainConfig, resume: Path |
 
     run_dir = resume or Path(config.log_root) / config.run_name
     run_dir.mkdir(parents=True, exist_ok=True)
-    launch = {"config": config.as_dict(), "resume": None if resume is None else str(resume), "quiet": args.quiet}
+    import time
+
+    from multipick.training.checkpoint import checkpoints
+
+    saved = checkpoints(resume) if resume is not None else []
+    launch = {
+        "config": config.as_dict(), "resume": None if resume is None else str(resume), "quiet": args.quiet,
+        "first_iteration": saved[-1][0] if saved else 0, "started": time.time(),
+    }  # fmt: skip
     launch_file = run_dir / "launch.json"
     atomic_write_text(json.dumps(launch, indent=2) + "\n", launch_file)
     launcher = ["--nproc-per-node", str(args.workers), "--nnodes", str(args.nnodes)]
@@ -200,9 +242,12 @@ def launch_workers(args: argparse.Namespace, config: TrainConfig, resume: Path |
                      "--master-port", str(args.master_port)]  # fmt: skip
     # The workers run in their own sessions: the launcher forwards Ctrl-C (and SIGTERM) to them once
     # and gives them time to finish the iteration, validate and write the checkpoint.
-    launcher += ["--shutdown-timeout", str(WORKER_SHUTDOWN_SECONDS)]
+    launcher += ["--shutdown-timeout", str(WORKER_SHUTDOWN_SECONDS), "--max-restarts", str(args.max_restarts)]
     launcher += ["--module", "runners.cli", "train", "--worker-launch", str(launch_file)]
     os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // args.workers)))
+    # Workers keep their own store per restart: a store shared with the rendezvous hands restarted
+    # workers the addresses of the ones that died (pytorch/pytorch#135712)
+    os.environ.setdefault("TORCH_DISABLE_SHARE_RDZV_TCP_STORE", "1")
     try:
         torchrun.run(torchrun.parse_args(launcher))
     except SignalException as signalled:  # Ctrl-C or SIGTERM: the workers have stopped and saved

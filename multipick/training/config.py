@@ -8,6 +8,8 @@ from multipick.configuration import check_choice, check_range
 
 ROWS_PER_WORKER = 4096
 """Default (world, agent) rows per worker: as many samples per step whatever the number of agents."""
+VALIDATION_ROWS = 2048
+"""Default (scene, agent) rows of the validation at every checkpoint: enough scenes to tell 98.5 % from 99 %."""
 POLICIES = ("shared", "per-role")
 """One policy for every agent (with a role input), or one policy network per role."""
 
@@ -62,10 +64,10 @@ class TrainConfig:
     """Target KL of the adaptive learning-rate schedule."""
     max_grad_norm: float = 1.0
     """Gradient norm clip."""
-    save_interval: int = 25
+    save_interval: int = 10
     """Iterations between checkpoints (one is always written at the end)."""
-    validation_episodes: int = 512
-    """Held-out scenes the deterministic policy plays at every checkpoint; the best is kept as model_best.pt (0: none)."""
+    validation_episodes: int | None = None
+    """Held-out scenes the deterministic policy plays at every checkpoint, the best kept as model_best.pt; None: 2048 agent rows (2048 scenes of pick, 1024 of dual); 0: none."""
     record_every: int = 10
     """Iterations between the episodes each worker records into ``<run>/recordings/worker-<rank>.rrd`` (0: no recording)."""
     record_worlds: int = 2
@@ -86,7 +88,8 @@ class TrainConfig:
         check_range("learning_epochs", self.learning_epochs, 1)
         check_range("mini_batches", self.mini_batches, 1)
         check_range("save_interval", self.save_interval, 1)
-        check_range("validation_episodes", self.validation_episodes, 0)
+        if self.validation_episodes is not None:
+            check_range("validation_episodes", self.validation_episodes, 0)
         check_range("record_every", self.record_every, 0)
         check_range("record_worlds", self.record_worlds, 1)
         check_range("learning_rate", self.learning_rate, 0.0, open_low=True)
@@ -101,6 +104,12 @@ class TrainConfig:
             raise ValueError("iterations and minutes are both unset; give at least one budget")
         if not self.hidden_dims or min(self.hidden_dims) < 1:
             raise ValueError(f"hidden_dims={self.hidden_dims!r} must be one or more positive layer sizes")
+
+    def validation_scenes(self, num_agents: int) -> int:
+        """``validation_episodes``, or the default for a task of ``num_agents`` agents."""
+        if self.validation_episodes is not None:
+            return self.validation_episodes
+        return max(1, VALIDATION_ROWS // num_agents)
 
     def worlds_per_worker(self, num_agents: int) -> int:
         """``envs_per_worker``, or the default for a task of ``num_agents`` agents."""

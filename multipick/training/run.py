@@ -83,8 +83,9 @@ def run_training(
         run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(json.dumps(config.as_dict(), indent=2, default=str) + "\n", run_dir / "config.json")
     validation = None
-    if config.validation_episodes > 0 and workers.rank == 0:
-        validation = Validation(config.task, config.overrides, config.validation_episodes, device)
+    scenes = config.validation_scenes(len(vec.agents))
+    if scenes > 0 and workers.rank == 0:
+        validation = Validation(config.task, config.overrides, scenes, device)
         best = run_dir / BEST_CHECKPOINT
         if checkpoint is not None and best.is_file():  # a resumed run keeps the best it already had
             validation.best_success = read_checkpoint(best)["infos"].get("validation", {}).get("success_rate", -1.0)

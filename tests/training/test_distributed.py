@@ -94,3 +94,36 @@ def test_ctrl_c_stops_every_worker_after_its_iteration_with_a_checkpoint(tmp_pat
     summary = json.loads((tmp_path / "interrupted" / "summary.json").read_text())
     assert summary["stopped"] is True and Path(summary["checkpoint"]).is_file()
     assert read_checkpoint(summary["checkpoint"])["infos"]["workers_identical"]
+
+
+def test_a_killed_worker_makes_the_launcher_restart_the_group_from_the_last_checkpoint(tmp_path):
+    import signal
+    import time
+
+    argv = [sys.executable, "-m", "runners.cli", "train", "--task", "pick", "--workers", "2", "--envs-per-worker", "8",
+            "--iterations", "30", "--eager", "--max-restarts", "1", "--train", "steps_per_env=4",
+            "--train", "hidden_dims=(16,16)", "--train", "validation_episodes=4", "--train", "save_interval=3",
+            "--log-root", str(tmp_path), "--run", "restarted", "--quiet"]  # fmt: skip
+    err_file = open(tmp_path / "stderr.txt", "w")  # noqa: SIM115 - read back after the launcher exits
+    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=err_file, text=True, start_new_session=True)
+    run_dir = tmp_path / "restarted"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and not (run_dir / "model_6.pt").is_file():
+        time.sleep(0.1)
+    workers = subprocess.run(["pgrep", "-f", "--", "--worker-launch"], capture_output=True, text=True).stdout.split()
+    assert len(workers) == 2, workers
+    os.kill(int(workers[-1]), signal.SIGKILL)  # one worker dies mid-run
+    try:
+        process.wait(timeout=240)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+        err_file.close()
+    err = (tmp_path / "stderr.txt").read_text()
+    assert process.returncode == 0, err[-3000:]
+    assert "workers restarted (1): resuming" in err
+    restarted_from = int(err.split("resuming")[1].split("from iteration")[1].split()[0])
+    assert restarted_from >= 6  # at most one checkpoint interval lost
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["iterations"] == 30 and Path(summary["checkpoint"]).name == "model_30.pt"
+    assert read_checkpoint(run_dir / "model_30.pt")["infos"]["workers_identical"]
