@@ -12,6 +12,7 @@ import argparse
 import dataclasses
 import json
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -248,6 +249,12 @@ def launch_workers(args: argparse.Namespace, config: TrainConfig, resume: Path |
     # Workers keep their own store per restart: a store shared with the rendezvous hands restarted
     # workers the addresses of the ones that died (pytorch/pytorch#135712)
     os.environ.setdefault("TORCH_DISABLE_SHARE_RDZV_TCP_STORE", "1")
+    # Every signal this process receives also lands in this pipe, whatever handler torchrun installs:
+    # a Ctrl-C can reach the launcher anywhere in torchrun's code, even where it surfaces as another error
+    signals_read, signals_written = os.pipe()
+    for end in (signals_read, signals_written):
+        os.set_blocking(end, False)
+    previous_wakeup = signal.set_wakeup_fd(signals_written)
     try:
         torchrun.run(torchrun.parse_args(launcher))
     except SignalException as signalled:  # Ctrl-C or SIGTERM: the workers have stopped and saved
@@ -255,6 +262,27 @@ def launch_workers(args: argparse.Namespace, config: TrainConfig, resume: Path |
     except ChildFailedError as error:
         failures = ", ".join(f"rank {rank} exit {failure.exitcode}" for rank, failure in error.failures.items())
         raise ValueError(f"a training worker failed ({failures}); see {Path(config.log_root) / config.run_name}/train.log") from None
+    except Exception:
+        received = _received_signals(signals_read)
+        if not received & {signal.SIGINT, signal.SIGTERM}:
+            raise
+        name = signal.Signals(min(received & {signal.SIGINT, signal.SIGTERM})).name
+        print(f"\nworkers stopped on {name}", file=sys.stderr)
+    finally:
+        signal.set_wakeup_fd(previous_wakeup)
+        os.close(signals_read)
+        os.close(signals_written)
+
+
+def _received_signals(read_end: int) -> set[int]:
+    """The signal numbers written to a ``signal.set_wakeup_fd`` pipe so far."""
+    received = set()
+    try:
+        while chunk := os.read(read_end, 512):
+            received.update(chunk)
+    except BlockingIOError:
+        pass
+    return received
 
 
 def report(summary: dict) -> None:

@@ -71,3 +71,25 @@ def test_a_policy_meets_an_environment_it_was_not_trained_for(trained_run, capsy
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "observation values" in err
+
+
+def test_the_launcher_notices_a_signal_whatever_handler_is_installed():
+    import os
+    import signal
+
+    from runners.train import _received_signals
+
+    read_end, write_end = os.pipe()
+    os.set_blocking(read_end, False)
+    os.set_blocking(write_end, False)
+    previous_wakeup = signal.set_wakeup_fd(write_end)
+    previous_handler = signal.signal(signal.SIGUSR1, lambda *args: None)  # a handler that tells nobody
+    try:
+        assert _received_signals(read_end) == set()
+        os.kill(os.getpid(), signal.SIGUSR1)
+        assert _received_signals(read_end) == {signal.SIGUSR1}
+    finally:
+        signal.signal(signal.SIGUSR1, previous_handler)
+        signal.set_wakeup_fd(previous_wakeup)
+        os.close(read_end)
+        os.close(write_end)
