@@ -9,6 +9,12 @@ import torch
 
 from multipick.env.vec_env import REWARD_TERMS, VecEnv
 
+
+def outcome_name(success: bool, collided: bool) -> str:
+    """``success``, ``collision`` or ``timeout``: how an episode ended."""
+    return "success" if success else ("collision" if collided else "timeout")
+
+
 Actor = Callable[[dict[str, torch.Tensor]], dict[str, torch.Tensor]]
 """Observations per agent ``(B, D)`` → actions per agent ``(B, n_joints)``."""
 
@@ -50,10 +56,7 @@ class EpisodeResults:
     def outcomes(self) -> list[str]:
         """``success``, ``collision`` or ``timeout`` per episode."""
         first = next(iter(self.stats.values()))
-        return [
-            "success" if s else ("collision" if c else "timeout")
-            for s, c in zip(first["success"].tolist(), first["collided"].tolist())
-        ]
+        return [outcome_name(s, c) for s, c in zip(first["success"].tolist(), first["collided"].tolist())]
 
     def summary(self, agents: tuple[str, ...]) -> dict:
         """Rates and means over the episodes: the figures ``evaluate`` reports."""

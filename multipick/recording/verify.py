@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from multipick.env.episodes import outcome_name
 from multipick.env.vec_env import REWARD_TERMS, VecEnv
 from multipick.recording.reader import EpisodeRecord
 
@@ -106,14 +107,8 @@ def _replay(env: VecEnv, episodes: list[EpisodeRecord], atol: float) -> list[Mis
                 continue
             if last:
                 ended[i] = True
-                outcome = _outcome(episode_info, i)
+                outcome = outcome_name(bool(episode_info["success"][i]), bool(episode_info["collided"][i]))
                 if "outcome" in episode.result and outcome != episode.result["outcome"]:
                     first[i] = Mismatch(episode, None, f"outcome {outcome}, recorded {episode.result['outcome']}")
     return [first[i] for i in sorted(first)]
 
-
-def _outcome(info: dict, i: int) -> str:
-    """``success``, ``collision`` or ``timeout`` of world ``i``'s episode ending now."""
-    if bool(info["success"][i]):
-        return "success"
-    return "collision" if bool(info["collided"][i]) else "timeout"

@@ -9,6 +9,7 @@ import numpy as np
 import rerun as rr
 import torch
 
+from multipick.env.episodes import outcome_name
 from multipick.env.vec_env import REWARD_TERMS
 from multipick.geometry.rotations import matrix_to_quaternion
 from multipick.recording.episodes import RecordedEpisode
@@ -159,7 +160,7 @@ class RecordingWriter:
         self.stream.set_time(STEP, sequence=first + T)
         self.stream.set_time(EPISODE, sequence=number)
         outcome = episode.outcome
-        name = "success" if outcome["success"] else ("collision" if outcome["collided"] else "timeout")
+        name = outcome_name(outcome["success"], outcome["collided"])
         text = f"{root or '/'} episode {number}: {name} after {T} steps"
         if self.has_box:
             text += f", {outcome['bunches_placed']} of {len(episode.stem_point)} bunches placed"
