@@ -11,22 +11,26 @@ import argparse
 import json
 from pathlib import Path
 
-import multipick
-from multipick.env.episodes import EpisodeResults, run_episodes
 from multipick.env.vec_env import REWARD_TERMS
 from multipick.training.checkpoint import Policy, checkpoints
 from multipick.training.validation import VALIDATION_SEED_BASE
+from runners.comparison import METHODS, common_paths, evaluate_method, format_comparison
 from runners.play import parse_overrides
 
-# Worlds stepped at once; more episodes run in several batches.
-BATCH = 1024
 # Episodes --record keeps by default.
 RECORDED_EPISODES = 20
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The command's options."""
-    parser.add_argument("--checkpoint", required=True, metavar="PATH", help="a model_<N>.pt file or a run folder (its latest)")
+    parser.add_argument(
+        "--checkpoint", metavar="PATH", help="a model_<N>.pt file or a run folder (its best, else its latest checkpoint)"
+    )
+    parser.add_argument(
+        "--planner", default="policy", metavar="METHODS",
+        help=f"what drives the arm, or several side by side, comma-separated: {', '.join(METHODS)} (default: policy)",
+    )  # fmt: skip
+    parser.add_argument("--task", default=None, help="task of the planners without a checkpoint (default: pick)")
     parser.add_argument("--episodes", type=int, default=1000, help="scenes to evaluate on (default: 1000)")
     parser.add_argument("--seed", type=int, default=7, help="seed of the scenes (default: 7)")
     parser.add_argument(
@@ -57,7 +61,15 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--record records one evaluation; it does not combine with --curve")
     if args.record_episodes < 1:
         raise ValueError(f"--record-episodes={args.record_episodes} must be >= 1")
-    if args.curve:
+    methods = parse_methods(args.planner)
+    if methods != ["policy"]:
+        if args.curve or (args.record and len(methods) > 1):
+            raise ValueError("--curve and --record take one method; several --planner methods make a comparison table")
+        result = compare(methods, args)
+        print(format_comparison(result["methods"], result["common"]))
+    elif args.checkpoint is None:
+        raise ValueError("evaluate needs --checkpoint PATH for the policy (or --planner rrt-connect,apf without one)")
+    elif args.curve:
         result = learning_curve(Path(args.checkpoint), args.episodes, args.seed, parse_overrides(args.set), args.device)
         print(format_curve(result))
     else:
@@ -84,6 +96,47 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def parse_methods(text: str) -> list[str]:
+    """The comma-separated ``--planner`` value as a list of distinct methods."""
+    methods = [part.strip() for part in text.split(",") if part.strip()]
+    for method in methods:
+        if method not in METHODS:
+            raise ValueError(f"--planner {method!r} is not a method; allowed: {', '.join(METHODS)} (comma-separated)")
+    if not methods or len(set(methods)) != len(methods):
+        raise ValueError(f"--planner={text!r} must name distinct methods from {', '.join(METHODS)}")
+    return methods
+
+
+def compare(methods: list[str], args: argparse.Namespace) -> dict:
+    """Each method on the same scenes; the policy's task and overrides fix the scenes when it is given."""
+    policy = Policy.load(args.checkpoint, device=args.device) if args.checkpoint else None
+    if "policy" in methods and policy is None:
+        raise ValueError("--planner policy needs --checkpoint PATH")
+    task = policy.task if policy is not None else (args.task or "pick")
+    if policy is not None and args.task not in (None, task):
+        raise ValueError(f"--task {args.task} differs from the checkpoint's task {task}; leave --task out")
+    overrides = {**(policy.overrides if policy is not None else {}), **parse_overrides(args.set)}
+    recording = None
+    if args.record:
+        from multipick.recording.episode_file import EpisodeFile
+
+        source = {"kind": "evaluate", "task": task, "overrides": overrides, "planner": methods[0], "seed": args.seed}
+        recording = EpisodeFile(args.record, source, limit=args.record_episodes)
+    results = []
+    try:
+        for method in methods:
+            results.append(
+                evaluate_method(method, task, args.episodes, args.seed, overrides, args.device, policy, recording)
+            )
+    finally:
+        if recording is not None:
+            recording.close()
+    for result in results:
+        if result["method"] == "policy":
+            result.update(checkpoint=str(policy.path), iterations=policy.iterations)
+    return {"task": task, "episodes": args.episodes, "seed": args.seed, "methods": results, "common": common_paths(results)}
+
+
 def evaluate(
     policy: Policy, episodes: int, seed: int, overrides: dict | None = None, device: str = "cpu", recording=None
 ) -> dict:
@@ -98,16 +151,7 @@ def evaluate(
         recording: An ``EpisodeFile`` that records the first episodes, or None.
     """
     overrides = {**policy.overrides, **(overrides or {})}
-    parts = []
-    for first in range(0, episodes, BATCH):
-        count = min(BATCH, episodes - first)
-        env = multipick.make_vec_env(policy.task, num_envs=count, seed=seed + first, device=device, **overrides)
-        env.autoreset = False
-        policy.check_env(env)
-        if recording is not None:
-            recording.watch(env)
-        parts.append(run_episodes(env, policy))
-    result = EpisodeResults.concatenate(parts).summary(policy.agents)
+    result = evaluate_method("policy", policy.task, episodes, seed, overrides, device, policy, recording)
     result.update(checkpoint=policy.path, iterations=policy.iterations, task=policy.task, seed=seed, overrides=overrides)
     return result
 
@@ -128,6 +172,7 @@ def learning_curve(run_dir: Path, episodes: int, seed: int, overrides: dict, dev
     points = []
     for iterations, path in found:
         result = evaluate(Policy.load(path, device=device), episodes, seed, overrides, device)
+        result.pop("per_episode")
         points.append({"iterations": iterations, "training_seconds": seconds.get(iterations), **result})
     return {"run": str(run_dir), "episodes": episodes, "seed": seed, "points": points}
 

@@ -1,0 +1,221 @@
+"""The trained policy, RRT-Connect and the potential field on the same held-out scenes.
+
+Every method drives the same batched environment on the same scenes (episode ``i`` is world
+``seed + i``'s first episode), with the same collision model, the same 2° step limit and the same
+success definition: the environment decides every outcome. RRT-Connect plans each scene's path
+before the episode (its planning time is its decision time) and a :class:`PathFollower` plays it;
+the potential field and the policy choose every step.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import torch
+
+import multipick
+from multipick.env.episodes import EpisodeResults, run_episodes
+from multipick.env.vec_env import VecEnv
+from multipick.planners.configuration_space import ArmSpace
+from multipick.planners.follower import PathFollower
+from multipick.planners.potential_field import PotentialField, PotentialFieldConfig
+from multipick.planners.rrt_connect import RRTConnect, RRTConnectConfig
+
+METHODS = ("policy", "rrt-connect", "apf")
+"""What ``multipick evaluate --planner`` runs."""
+PLANNER_TASKS = ("pick",)
+"""Tasks the planners solve: one arm to one target."""
+# Worlds stepped at once; more episodes run in several batches.
+BATCH = 1024
+# Timed calls of a single-world decision.
+LATENCY_CALLS = 30
+
+
+class JointPath:
+    """Sums each world's joint-space path of one arm while episodes run (an ``on_step`` callback)."""
+
+    def __init__(self, env: VecEnv, arm_index: int = 0):
+        self.arm_index = arm_index
+        self.previous = env.world.q[:, arm_index].clone()
+        self.length = torch.zeros(env.num_envs, dtype=torch.float64, device=env.device)  # (B,) rad
+
+    def __call__(self, env: VecEnv, actions, rewards, infos, finished) -> None:
+        here = env.world.q[:, self.arm_index]
+        self.length += torch.where(finished, 0.0, (here - self.previous).norm(dim=-1).to(torch.float64))
+        self.previous = here.clone()
+
+
+def evaluate_method(
+    method: str,
+    task: str,
+    episodes: int,
+    seed: int,
+    overrides: dict | None = None,
+    device: str = "cpu",
+    policy=None,
+    recording=None,
+    rrt: RRTConnectConfig | None = None,
+    apf: PotentialFieldConfig | None = None,
+) -> dict:
+    """One method on ``episodes`` scenes from ``seed``: the ``evaluate`` figures plus path and timing detail.
+
+    Args:
+        method: One of :data:`METHODS`.
+        task: The task (planners: :data:`PLANNER_TASKS`).
+        policy: The trained ``Policy`` (method ``policy``).
+        recording: An ``EpisodeFile`` that records the first episodes, or None.
+        rrt: RRT-Connect settings (default ones when None).
+        apf: Potential-field settings (default ones when None).
+
+    Returns:
+        The summary of :meth:`EpisodeResults.summary`, with ``method``, ``tool_path_m_success``
+        and ``joint_path_rad_success`` (means over successful episodes), ``planning_ms_per_target``,
+        ``decision_ms_per_target`` (all time spent choosing motions, per episode),
+        ``first_move_ms`` (single-world time before the first move), ``no_path`` (RRT-Connect
+        queries that found none) and ``per_episode`` lists for comparisons on common scenes.
+    """
+    if method not in METHODS:
+        raise ValueError(f"--planner {method!r} is not a method; allowed: {', '.join(METHODS)}")
+    if method != "policy" and task not in PLANNER_TASKS:
+        raise ValueError(f"--planner {method} plans for one arm and one target; allowed tasks: {', '.join(PLANNER_TASKS)}")
+    if method == "policy" and policy is None:
+        raise ValueError("--planner policy needs --checkpoint PATH")
+    overrides = dict(overrides or {})
+    parts, joint_paths, plan_times, no_path = [], [], [], 0
+    for first in range(0, episodes, BATCH):
+        count = min(BATCH, episodes - first)
+        env = multipick.make_vec_env(task, num_envs=count, seed=seed + first, device=device, **overrides)
+        env.autoreset = False
+        if policy is not None and method == "policy":
+            policy.check_env(env)
+        if recording is not None:
+            recording.watch(env)
+        if method == "policy":
+            act = policy
+        elif method == "apf":
+            field = PotentialField(env, apf)
+            act = lambda obs, field=field: field.actions()  # noqa: E731
+        else:
+            plans = plan_paths(env, rrt, seed + first)
+            plan_times += [plan.seconds for plan in plans]
+            no_path += sum(plan.waypoints is None for plan in plans)
+            follower = PathFollower(env, [plan.waypoints for plan in plans], env.agents[0])
+            act = lambda obs, follower=follower: follower.actions()  # noqa: E731
+        joint = JointPath(env)
+        parts.append(run_episodes(env, act, on_step=joint))
+        joint_paths.append(joint.length.cpu())
+    results = EpisodeResults.concatenate(parts)
+    agents = tuple(results.stats)
+    summary = results.summary(agents)
+    success = results.stats[agents[0]]["success"].bool()
+    tool_path = results.stats[agents[0]]["path_length"]
+    joint_path = torch.cat(joint_paths)
+    planning = sum(plan_times)
+    summary.update(
+        method=method,
+        task=task,
+        seed=seed,
+        overrides=overrides,
+        tool_path_m_success=_mean(tool_path[success]),
+        joint_path_rad_success=_mean(joint_path[success]),
+        planning_ms_per_target=1e3 * planning / episodes,
+        decision_ms_per_target=1e3 * (planning + results.decision_seconds) / episodes,
+        first_move_ms=(1e3 * statistics.median(plan_times) if plan_times
+                       else first_move_latency(method, task, seed, overrides, device, policy, apf)),  # fmt: skip
+        no_path=no_path,
+        per_episode={"success": success.tolist(), "tool_path_m": tool_path.tolist(), "joint_path_rad": joint_path.tolist()},
+    )
+    return summary
+
+
+def plan_paths(env: VecEnv, config: RRTConnectConfig | None, seed: int) -> list:
+    """An RRT-Connect path for every world of ``env`` from its start pose to its first target.
+
+    World ``i``'s planner is seeded ``seed + i`` (its scene's seed), so every plan is reproducible
+    alone.
+    """
+    world, plans = env.world, []
+    targets = env.task.targets(world)  # (B, A, 3)
+    for i in range(env.num_envs):
+        planner = RRTConnect(ArmSpace(world, i, 0), config, seed=seed + i)
+        plans.append(planner.plan_to_point(world.q[i, 0], targets[i, 0]))
+    return plans
+
+
+def first_move_latency(method, task, seed, overrides, device, policy=None, apf=None) -> float:
+    """Median wall time of one decision for a single world (ms): what a robot waits before each move."""
+    env = multipick.make_vec_env(task, num_envs=1, seed=seed, device=device, **overrides)
+    env.autoreset = False
+    if method == "policy":
+        obs = env.observations()
+        decide = lambda: policy(obs)  # noqa: E731
+    else:
+        field = PotentialField(env, apf)
+        decide = field.actions
+    decide()  # warm-up
+    times = []
+    for _ in range(LATENCY_CALLS):
+        tic = time.perf_counter()
+        decide()
+        times.append(time.perf_counter() - tic)
+    return 1e3 * statistics.median(times)
+
+
+def common_paths(results: list[dict]) -> dict:
+    """Mean tool and joint paths of every method on the scenes that all of them solved."""
+    solved = None
+    for result in results:
+        mask = torch.tensor(result["per_episode"]["success"], dtype=torch.bool)
+        solved = mask if solved is None else solved & mask
+    table = {"episodes": int(solved.sum())}
+    for result in results:
+        tool = torch.tensor(result["per_episode"]["tool_path_m"], dtype=torch.float64)
+        joint = torch.tensor(result["per_episode"]["joint_path_rad"], dtype=torch.float64)
+        table[result["method"]] = {"tool_path_m": _mean(tool[solved]), "joint_path_rad": _mean(joint[solved])}
+    return table
+
+
+def format_comparison(results: list[dict], common: dict) -> str:
+    """The side-by-side table as printed."""
+    first = results[0]
+    lines = [
+        f"{first['task']} on {first['episodes']} scenes from seed {first['seed']} (same scenes, collision model, "
+        "step limit and success test for every method)",
+        f"  {'method':<13}{'success':>9}{'collision':>11}{'timeout':>9}{'steps':>8}{'tool m':>9}{'joint rad':>11}"
+        f"{'decide ms/target':>18}{'first move ms':>15}",
+    ]
+    for r in results:
+        lines.append(
+            f"  {r['method']:<13}{r['success_rate']:>9.1%}{r['collision_rate']:>11.1%}{r['timeout_rate']:>9.1%}"
+            f"{r['mean_steps']:>8.1f}{_number(r['tool_path_m_success'], '9.3f')}{_number(r['joint_path_rad_success'], '11.3f')}"
+            f"{r['decision_ms_per_target']:>18.3f}{r['first_move_ms']:>15.3f}"
+        )
+    lines.append("  (paths: means over each method's successful episodes)")
+    if len(results) > 1:
+        lines.append(f"  on the {common['episodes']} scenes every method solved:")
+        reference = common.get("rrt-connect")
+        for r in results:
+            row = common[r["method"]]
+            ratio = ""
+            if reference and reference["tool_path_m"] and r["method"] != "rrt-connect" and row["tool_path_m"] is not None:
+                ratio = (f"   vs rrt-connect: tool {row['tool_path_m'] / reference['tool_path_m'] - 1:+.1%}, "
+                         f"joint {row['joint_path_rad'] / reference['joint_path_rad'] - 1:+.1%}")  # fmt: skip
+            lines.append(
+                f"  {r['method']:<13}tool {_number(row['tool_path_m'], '.3f')} m   joint "
+                f"{_number(row['joint_path_rad'], '.3f')} rad{ratio}"
+            )
+    return "\n".join(lines)
+
+
+def _mean(values: torch.Tensor) -> float | None:
+    """The mean of ``values``, or None when there are none."""
+    return float(values.to(torch.float64).mean()) if values.numel() else None
+
+
+def _number(value: float | None, spec: str) -> str:
+    """``value`` formatted by ``spec``, or ``n/a`` in its width."""
+    if value is None:
+        width = "".join(ch for ch in spec.split(".")[0] if ch.isdigit())
+        return f"{'n/a':>{width or 0}}"
+    return format(value, spec)
