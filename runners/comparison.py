@@ -97,7 +97,7 @@ def evaluate_method(
             field = PotentialField(env, apf)
             act = lambda obs, field=field: field.actions()  # noqa: E731
         else:
-            plans = plan_paths(env, rrt, seed + first)
+            plans = plan_paths(env, rrt)
             plan_times += [plan.seconds for plan in plans]
             no_path += sum(plan.waypoints is None for plan in plans)
             follower = PathFollower(env, [plan.waypoints for plan in plans], env.agents[0])
@@ -129,16 +129,17 @@ def evaluate_method(
     return summary
 
 
-def plan_paths(env: VecEnv, config: RRTConnectConfig | None, seed: int) -> list:
+def plan_paths(env: VecEnv, config: RRTConnectConfig | None, avoid_flexible: bool = True) -> list:
     """An RRT-Connect path for every world of ``env`` from its start pose to its first target.
 
-    World ``i``'s planner is seeded ``seed + i`` (its scene's seed), so every plan is reproducible
-    alone.
+    World ``i``'s planner is seeded with the world's own seed, so every plan is reproducible alone.
+    ``avoid_flexible`` False plans through flexible obstacles (flexible avoidance).
     """
     world, plans = env.world, []
     targets = env.task.targets(world)  # (B, A, 3)
     for i in range(env.num_envs):
-        planner = RRTConnect(ArmSpace(world, i, 0), config, seed=seed + i)
+        space = ArmSpace(world, i, 0, avoid_flexible=avoid_flexible)
+        planner = RRTConnect(space, config, seed=int(world.world_seed[i]))
         plans.append(planner.plan_to_point(world.q[i, 0], targets[i, 0]))
     return plans
 

@@ -15,6 +15,7 @@ from multipick.env.vec_env import REWARD_TERMS
 from multipick.training.checkpoint import Policy, checkpoints
 from multipick.training.validation import VALIDATION_SEED_BASE
 from runners.comparison import METHODS, common_paths, evaluate_method, format_comparison
+from runners.pipeline import format_pipeline, run_pipeline
 from runners.play import parse_overrides
 
 # Episodes --record keeps by default.
@@ -31,6 +32,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"what drives the arm, or several side by side, comma-separated: {', '.join(METHODS)} (default: policy)",
     )  # fmt: skip
     parser.add_argument("--task", default=None, help="task of the planners without a checkpoint (default: pick)")
+    parser.add_argument(
+        "--pipeline", action="store_true",
+        help="the paper's pipeline on scenes with flexible obstacles: rigid avoidance, else flexible, else shift the platform",
+    )  # fmt: skip
     parser.add_argument("--episodes", type=int, default=1000, help="scenes to evaluate on (default: 1000)")
     parser.add_argument("--seed", type=int, default=7, help="seed of the scenes (default: 7)")
     parser.add_argument(
@@ -62,7 +67,12 @@ def run(args: argparse.Namespace) -> int:
     if args.record_episodes < 1:
         raise ValueError(f"--record-episodes={args.record_episodes} must be >= 1")
     methods = parse_methods(args.planner)
-    if methods != ["policy"]:
+    if args.pipeline:
+        if len(methods) != 1 or args.curve or args.record:
+            raise ValueError("--pipeline takes one --planner method and no --curve or --record")
+        result = pipeline(methods[0], args)
+        print(format_pipeline(result))
+    elif methods != ["policy"]:
         if args.curve or (args.record and len(methods) > 1):
             raise ValueError("--curve and --record take one method; several --planner methods make a comparison table")
         result = compare(methods, args)
@@ -107,15 +117,27 @@ def parse_methods(text: str) -> list[str]:
     return methods
 
 
-def compare(methods: list[str], args: argparse.Namespace) -> dict:
-    """Each method on the same scenes; the policy's task and overrides fix the scenes when it is given."""
+def scenes_of(args: argparse.Namespace, needs_policy: bool):
+    """The policy (or None), the task and the overrides that fix the scenes of an evaluation."""
     policy = Policy.load(args.checkpoint, device=args.device) if args.checkpoint else None
-    if "policy" in methods and policy is None:
+    if needs_policy and policy is None:
         raise ValueError("--planner policy needs --checkpoint PATH")
     task = policy.task if policy is not None else (args.task or "pick")
     if policy is not None and args.task not in (None, task):
         raise ValueError(f"--task {args.task} differs from the checkpoint's task {task}; leave --task out")
     overrides = {**(policy.overrides if policy is not None else {}), **parse_overrides(args.set)}
+    return policy, task, overrides
+
+
+def pipeline(method: str, args: argparse.Namespace) -> dict:
+    """The paper's pipeline for one method (see :mod:`runners.pipeline`)."""
+    policy, task, overrides = scenes_of(args, method == "policy")
+    return run_pipeline(method, task, args.episodes, args.seed, overrides, args.device, policy if method == "policy" else None)
+
+
+def compare(methods: list[str], args: argparse.Namespace) -> dict:
+    """Each method on the same scenes; the policy's task and overrides fix the scenes when it is given."""
+    policy, task, overrides = scenes_of(args, "policy" in methods)
     recording = None
     if args.record:
         from multipick.recording.episode_file import EpisodeFile

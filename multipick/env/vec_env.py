@@ -128,6 +128,22 @@ class VecEnv:
         if env_ids.numel() == 0:
             return
         self.world.reset_idx(env_ids)
+        self._restart_episodes(env_ids)
+
+    def shift_platform(self, env_ids: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+        """Drives the platform of the given worlds by ``offset`` ``(m, 3)`` (m) and restarts their episodes
+        in the same scene, seen from there (see :meth:`World.shift_platform`).
+
+        Returns:
+            ``(m,)`` bool: whether each world's arms still reach every target.
+        """
+        env_ids = env_ids.to(self.device)
+        reaches = self.world.shift_platform(env_ids, offset)
+        self._restart_episodes(env_ids)
+        return reaches
+
+    def _restart_episodes(self, env_ids: torch.Tensor) -> None:
+        """Fresh episode bookkeeping for the given worlds, in the scene they hold now."""
         self.task.reset_idx(self.world, env_ids)
         self.steps[env_ids] = 0
         self.last_action[env_ids] = 0.0

@@ -205,6 +205,30 @@ class World:
         for name, value in zip(self._GEOMETRY, geometry):
             getattr(self, name)[env_ids] = value
 
+    def shift_platform(self, env_ids: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+        """Drives the platform of the given worlds by ``offset`` ``(m, 3)`` (m) and puts their arms in the
+        episode's start pose; returns which of them still reach every target, ``(m,)``.
+
+        The arms, the deck and the collection box ride on the platform, so the vine moves the other
+        way: stems, hold points and obstacles are translated by ``-offset`` in the platform's frame.
+        The inverse-kinematics pose of every arm at its points is solved again (nearest the old one);
+        where a point is out of reach the old pose stays and the world is reported as not reaching.
+        """
+        offset = offset.to(self.device, self.stem_point.dtype)
+        self.stem_point[env_ids] -= offset[:, None]
+        self.hold_point[env_ids] -= offset[:, None]
+        present = self.obstacles.present[env_ids].unsqueeze(-1)
+        self.obstacles.centre[env_ids] -= torch.where(present, offset[:, None], torch.zeros_like(offset[:, None]))
+        reaches = torch.ones(env_ids.shape[0], dtype=torch.bool, device=self.device)
+        for a, role in enumerate(self.roles):
+            points = self.stem_point[env_ids] if role == "picker" else self.hold_point[env_ids]
+            q, found = self.arms[a].inverse(points, reference=self.goal_q[env_ids, :, a])
+            self.goal_q[env_ids, :, a] = torch.where(found.unsqueeze(-1), q, self.goal_q[env_ids, :, a])
+            reaches &= found.all(dim=-1)
+        self.carrying[env_ids] = self.start_holding
+        self.place_arms(env_ids, self.episode_start_q[env_ids])
+        return reaches
+
     def _draw_scenes(self, keys: torch.Tensor):
         """New scenes for the streams ``keys`` ``(m,)``: stems, hold points, cells, goal poses, obstacles,
         and the start pose's geometry (see :attr:`_GEOMETRY`).

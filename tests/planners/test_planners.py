@@ -174,9 +174,39 @@ def test_evaluate_compares_planners(capsys, tmp_path):
         (["evaluate", "--planner", "policy,apf"], "--planner policy needs --checkpoint"),
         (["evaluate", "--planner", "apf", "--task", "dual"], "allowed tasks: pick"),
         (["evaluate"], "evaluate needs --checkpoint PATH"),
+        (["evaluate", "--pipeline", "--planner", "rrt-connect,apf"], "--pipeline takes one --planner method"),
+        (["evaluate", "--pipeline", "--planner", "apf", "--task", "collect"], "allowed tasks: pick"),
     ],
 )
 def test_bad_planner_input_is_one_line(capsys, argv, message):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err
+
+
+# ------------------------------------------------------------------ the paper's pipeline
+def test_shifting_the_platform_moves_the_vine_the_other_way():
+    env = pick_env(3)
+    world = env.world
+    stem, centre = world.stem_point.clone(), world.obstacles.centre.clone()
+    present = world.obstacles.present.clone()
+    env.step({"picker": torch.ones(3, 4)})
+    offset = torch.tensor([[0.0, 0.05, 0.0], [-0.05, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    reaches = env.shift_platform(torch.arange(3), offset)
+    assert bool(reaches.all())
+    assert torch.allclose(world.stem_point, stem - offset[:, None])
+    assert torch.allclose(world.obstacles.centre[present], (centre - offset[:, None])[present])
+    assert torch.equal(world.obstacles.centre[~present], centre[~present])  # parked slots stay parked
+    assert torch.equal(world.q, world.episode_start_q) and bool((env.steps == 0).all())
+    tool = world.arms[0].joint_positions(world.goal_q[:, 0, 0])[:, -1]
+    assert torch.allclose(tool, world.stem_point[:, 0], atol=1e-4)
+
+
+def test_pipeline_counts_each_stage_once():
+    from runners.pipeline import STAGES, run_pipeline
+
+    result = run_pipeline("apf", "pick", 12, 7)
+    assert sum(result["stages"].values()) == 12 and set(result["per_episode"]) <= set(STAGES)
+    assert result["overrides"]["flexible"] is True
+    assert result["success_rate"] == 1 - result["stages"]["failed"] / 12
+    assert sum(result["shift_used"]) == result["stages"]["shifted"]
