@@ -189,7 +189,7 @@ def format_comparison(results: list[dict], common: dict) -> str:
     for r in results:
         lines.append(
             f"  {r['method']:<13}{r['success_rate']:>9.1%}{r['collision_rate']:>11.1%}{r['timeout_rate']:>9.1%}"
-            f"{r['mean_steps']:>8.1f}{_number(r['tool_path_m_success'], '9.3f')}{_number(r['joint_path_rad_success'], '11.3f')}"
+            f"{r['mean_steps']:>8.1f}{format_number(r['tool_path_m_success'], '9.3f')}{format_number(r['joint_path_rad_success'], '11.3f')}"
             f"{r['decision_ms_per_target']:>18.3f}{r['first_move_ms']:>15.3f}"
         )
     lines.append("  (paths: means over each method's successful episodes)")
@@ -203,8 +203,8 @@ def format_comparison(results: list[dict], common: dict) -> str:
                 ratio = (f"   vs rrt-connect: tool {row['tool_path_m'] / reference['tool_path_m'] - 1:+.1%}, "
                          f"joint {row['joint_path_rad'] / reference['joint_path_rad'] - 1:+.1%}")  # fmt: skip
             lines.append(
-                f"  {r['method']:<13}tool {_number(row['tool_path_m'], '.3f')} m   joint "
-                f"{_number(row['joint_path_rad'], '.3f')} rad{ratio}"
+                f"  {r['method']:<13}tool {format_number(row['tool_path_m'], '.3f')} m   joint "
+                f"{format_number(row['joint_path_rad'], '.3f')} rad{ratio}"
             )
     return "\n".join(lines)
 
@@ -214,9 +214,9 @@ def _mean(values: torch.Tensor) -> float | None:
     return float(values.to(torch.float64).mean()) if values.numel() else None
 
 
-def _number(value: float | None, spec: str) -> str:
-    """``value`` formatted by ``spec``, or ``n/a`` in its width."""
+def format_number(value: float | None, spec: str) -> str:
+    """``value`` formatted by ``spec``, or ``n/a`` right-aligned in its width where there is none."""
     if value is None:
-        width = "".join(ch for ch in spec.split(".")[0] if ch.isdigit())
-        return f"{'n/a':>{width or 0}}"
+        width = spec.split(".")[0]
+        return f"{'n/a':>{width}}" if width else "n/a"
     return format(value, spec)

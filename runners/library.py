@@ -17,6 +17,7 @@ from multipick.planners.library import (
 )
 from multipick.planners.scripted import ScriptedController
 from runners.bench import write_json
+from runners.comparison import format_number
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -57,16 +58,16 @@ def run(args: argparse.Namespace) -> int:
         f"{result['placements_timed']} placements of {args.episodes} collect episodes without obstacles, timed one at a "
         f"time ({result['threads']} CPU thread{'s' if result['threads'] != 1 else ''}):"
     )
-    print(f"  {'planned from scratch':<34}{_number(result['scratch_ms'], '9.2f')} ms per placement")
-    print(f"  {'library (lookup + checked move)':<34}{_number(result['library_ms'], '9.2f')} ms per placement")
+    print(f"  {'planned from scratch':<34}{format_number(result['scratch_ms'], '9.2f')} ms per placement")
+    print(f"  {'library (lookup + checked move)':<34}{format_number(result['library_ms'], '9.2f')} ms per placement")
     print(
-        f"  {'speed-up':<34}{_number(result['speedup'], '9.1f')} x (the one-off planning pays off after "
-        f"{_number(result['break_even_placements'], '.1f')} placements)"
+        f"  {'speed-up':<34}{format_number(result['speedup'], '9.1f')} x (the one-off planning pays off after "
+        f"{format_number(result['break_even_placements'], '.1f')} placements)"
     )
     print(f"{'controller':<22}{'success':>9}{'collision':>11}{'mean steps':>12}{'wall s':>9}")
     for name, row in (("scripted (plans each)", scripted), ("library (replays)", replayed)):
         print(
-            f"{name:<22}{row['success_rate']:>9.1%}{row['collision_rate']:>11.1%}{_number(row['mean_steps'], '12.1f')}"
+            f"{name:<22}{row['success_rate']:>9.1%}{row['collision_rate']:>11.1%}{format_number(row['mean_steps'], '12.1f')}"
             f"{row['wall_s']:>9.1f}"
         )
     if args.save:
@@ -74,14 +75,6 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, result)
     return 0
-
-
-def _number(value: float | None, spec: str) -> str:
-    """``value`` formatted by ``spec``, or ``n/a`` right-aligned in its width where there is none."""
-    if value is None:
-        width = spec.split(".")[0]
-        return f"{'n/a':>{width}}" if width else "n/a"
-    return format(value, spec)
 
 
 def measure_library(
