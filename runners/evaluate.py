@@ -47,6 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="evaluate every checkpoint of the run folder: success rate against training wall time",
     )  # fmt: skip
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH")
+    parser.add_argument(
+        "--report", nargs="?", const="", default=None, metavar="FOLDER",
+        help="write a Markdown report with PNG plots (default folder: <run>/report, or logs/report without a checkpoint)",
+    )  # fmt: skip
+    parser.add_argument("--report-ablation", metavar="PATH", help="a multipick ablate --json file for the report")
+    parser.add_argument("--report-route", metavar="PATH", help="a multipick route --json file for the report")
     parser.add_argument("--record", metavar="FILE.rrd", help="record episodes into a Rerun file (see multipick replay)")
     parser.add_argument(
         "--record-episodes", type=int, default=RECORDED_EPISODES, metavar="N",
@@ -67,12 +73,16 @@ def run(args: argparse.Namespace) -> int:
     if args.record_episodes < 1:
         raise ValueError(f"--record-episodes={args.record_episodes} must be >= 1")
     methods = parse_methods(args.planner)
+    if args.report is not None and args.curve:
+        raise ValueError("--report describes one evaluation; it does not combine with --curve")
+    if args.report is None and (args.report_ablation or args.report_route):
+        raise ValueError("--report-ablation and --report-route go into a report; add --report")
     if args.pipeline:
         if len(methods) != 1 or args.curve or args.record:
             raise ValueError("--pipeline takes one --planner method and no --curve or --record")
         result = pipeline(methods[0], args)
         print(format_pipeline(result))
-    elif methods != ["policy"]:
+    elif methods != ["policy"] or args.report is not None:
         if args.curve or (args.record and len(methods) > 1):
             raise ValueError("--curve and --record take one method; several --planner methods make a comparison table")
         result = compare(methods, args)
@@ -99,11 +109,36 @@ def run(args: argparse.Namespace) -> int:
         print(format_table(result))
         if recording is not None:
             print(f"recorded {recording.episodes} episodes: {args.record} (multipick replay {args.record})")
+    if args.report is not None:
+        report_folder(args, result)
     if args.json:
         from runners.bench import write_json
 
         write_json(args.json, result)
     return 0
+
+
+def report_folder(args: argparse.Namespace, result: dict) -> None:
+    """Writes the report of this evaluation (see :mod:`runners.report`) and says where it is."""
+    from runners.report import write_report
+
+    run_dir = None
+    if args.checkpoint:
+        from multipick.training.checkpoint import resolve_checkpoint
+
+        run_dir = resolve_checkpoint(args.checkpoint).parent
+    folder = Path(args.report) if args.report else (run_dir / "report" if run_dir else Path("logs") / "report")
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"--report {folder} is a file; allowed: a folder")
+    path = write_report(
+        folder,
+        comparison=result if "methods" in result else None,
+        pipeline=result if "stages" in result else None,
+        run_dir=run_dir,
+        ablation=Path(args.report_ablation) if args.report_ablation else None,
+        route=Path(args.report_route) if args.report_route else None,
+    )
+    print(f"report: {path}")
 
 
 def parse_methods(text: str) -> list[str]:
