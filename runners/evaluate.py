@@ -8,10 +8,13 @@ from 1,000,000,000 up, so every evaluation (seeds below 900,000,000) is on scene
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
 from multipick.env.vec_env import REWARD_TERMS
+from multipick.planners.potential_field import PotentialFieldConfig
+from multipick.planners.rrt_connect import RRTConnectConfig
 from multipick.training.checkpoint import Policy, checkpoints
 from multipick.training.validation import VALIDATION_SEED_BASE
 from runners.comparison import METHODS, common_paths, evaluate_method, format_comparison
@@ -32,6 +35,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"what drives the arm, or several side by side, comma-separated: {', '.join(METHODS)} (default: policy)",
     )  # fmt: skip
     parser.add_argument("--task", default=None, help="task of the planners without a checkpoint (default: pick)")
+    parser.add_argument(
+        "--rrt", action="append", default=[], metavar="FIELD=VALUE",
+        help="an RRT-Connect setting, e.g. --rrt step_deg=5 (fields: step_deg, max_samples, shortcut_rounds, goal_samples)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--apf", action="append", default=[], metavar="FIELD=VALUE",
+        help="a potential-field setting, e.g. --apf repulsion=1e-5 (fields: see PotentialFieldConfig)",
+    )  # fmt: skip
     parser.add_argument(
         "--pipeline", action="store_true",
         help="the paper's pipeline on scenes with flexible obstacles: rigid avoidance, else flexible, else shift the platform",
@@ -141,6 +152,19 @@ def report_folder(args: argparse.Namespace, result: dict) -> None:
     print(f"report: {path}")
 
 
+def planner_settings(config_class, items: list[str], option: str):
+    """A planner's settings with ``FIELD=VALUE`` items applied; an unknown field or bad value is a ``ValueError``."""
+    known = {f.name: f for f in dataclasses.fields(config_class)}
+    values = {}
+    for name, value in parse_overrides(items).items():
+        if name not in known:
+            raise ValueError(f"{option} {name}: unknown field; allowed: {', '.join(known)}")
+        values[name] = value
+    config = config_class(**values)
+    config.validate()
+    return config
+
+
 def parse_methods(text: str) -> list[str]:
     """The comma-separated ``--planner`` value as a list of distinct methods."""
     methods = [part.strip() for part in text.split(",") if part.strip()]
@@ -167,7 +191,10 @@ def scenes_of(args: argparse.Namespace, needs_policy: bool):
 def pipeline(method: str, args: argparse.Namespace) -> dict:
     """The paper's pipeline for one method (see :mod:`runners.pipeline`)."""
     policy, task, overrides = scenes_of(args, method == "policy")
-    return run_pipeline(method, task, args.episodes, args.seed, overrides, args.device, policy if method == "policy" else None)
+    return run_pipeline(
+        method, task, args.episodes, args.seed, overrides, args.device, policy if method == "policy" else None,
+        planner_settings(RRTConnectConfig, args.rrt, "--rrt"), planner_settings(PotentialFieldConfig, args.apf, "--apf"),
+    )  # fmt: skip
 
 
 def compare(methods: list[str], args: argparse.Namespace) -> dict:
@@ -179,11 +206,13 @@ def compare(methods: list[str], args: argparse.Namespace) -> dict:
 
         source = {"kind": "evaluate", "task": task, "overrides": overrides, "planner": methods[0], "seed": args.seed}
         recording = EpisodeFile(args.record, source, limit=args.record_episodes)
+    rrt = planner_settings(RRTConnectConfig, args.rrt, "--rrt")
+    apf = planner_settings(PotentialFieldConfig, args.apf, "--apf")
     results = []
     try:
         for method in methods:
             results.append(
-                evaluate_method(method, task, args.episodes, args.seed, overrides, args.device, policy, recording)
+                evaluate_method(method, task, args.episodes, args.seed, overrides, args.device, policy, recording, rrt, apf)
             )
     finally:
         if recording is not None:

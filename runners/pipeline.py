@@ -26,6 +26,7 @@ from multipick.env.episodes import run_episodes
 from multipick.env.vec_env import VecEnv
 from multipick.planners.follower import PathFollower
 from multipick.planners.potential_field import PotentialField, PotentialFieldConfig
+from multipick.planners.rrt_connect import RRTConnectConfig
 from runners.comparison import BATCH, METHODS, PLANNER_TASKS, plan_paths
 
 STAGES = ("rigid", "flexible", "shifted", "failed")
@@ -56,7 +57,15 @@ def attempt(method: str, env: VecEnv, avoid_flexible: bool, policy=None, rrt=Non
 
 
 def run_pipeline(
-    method: str, task: str, episodes: int, seed: int, overrides: dict | None = None, device: str = "cpu", policy=None
+    method: str,
+    task: str,
+    episodes: int,
+    seed: int,
+    overrides: dict | None = None,
+    device: str = "cpu",
+    policy=None,
+    rrt: RRTConnectConfig | None = None,
+    apf: PotentialFieldConfig | None = None,
 ) -> dict:
     """The pipeline on ``episodes`` scenes from ``seed`` with ``flexible=True``; counts per stage.
 
@@ -98,7 +107,7 @@ def run_pipeline(
                 if shift is not None:
                     offset = torch.tensor(shift).expand(left.numel(), 3)
                     reaches = env.shift_platform(torch.arange(left.numel()), offset).cpu()
-                won = attempt(method, env, avoid_flexible, policy).cpu() & reaches
+                won = attempt(method, env, avoid_flexible, policy, rrt, apf).cpu() & reaches
                 for j in won.nonzero(as_tuple=True)[0].tolist():
                     if shift is None:
                         outcome[int(worlds[left[j]])] = "rigid" if avoid_flexible else "flexible"

@@ -174,6 +174,8 @@ def test_evaluate_compares_planners(capsys, tmp_path):
         (["evaluate", "--planner", "policy,apf"], "--planner policy needs --checkpoint"),
         (["evaluate", "--planner", "apf", "--task", "dual"], "allowed tasks: pick"),
         (["evaluate"], "evaluate needs --checkpoint PATH"),
+        (["evaluate", "--planner", "rrt-connect", "--rrt", "steps=3"], "--rrt steps: unknown field; allowed: step_deg"),
+        (["evaluate", "--planner", "apf", "--apf", "gain=0"], "gain=0 is out of range"),
         (["evaluate", "--pipeline", "--planner", "rrt-connect,apf"], "--pipeline takes one --planner method"),
         (["evaluate", "--pipeline", "--planner", "apf", "--task", "collect"], "allowed tasks: pick"),
     ],
