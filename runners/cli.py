@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from runners import ablate, bench, evaluate, export, library, play, replay, train
+from runners import ablate, bench, evaluate, export, library, play, replay, route, train
 
 COMMANDS = {
     "train": (train, "train the agents with PPO (rsl-rl), in one process or several rollout workers"),
@@ -15,6 +15,7 @@ COMMANDS = {
     "export": (export, "export a trained policy to TorchScript and ONNX for a robot computer"),
     "bench": (bench, "measure env-steps/s of the batched world and the PettingZoo loop"),
     "library": (library, "plan the collection path library once and measure the planning time it saves"),
+    "route": (route, "order the platform's picking points: GA, policy, optimum"),
     "ablate": (ablate, "train and evaluate variants of pick: obstacle reward, observation sets"),
 }
 

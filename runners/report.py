@@ -174,15 +174,27 @@ def _ablation_section(ablation: dict) -> str:
 # ------------------------------------------------------------------ traversal order
 def _route_section(route: dict, route_file: Path, folder: Path) -> str:
     """The traversal-order table of a ``multipick route --json`` file and its pictures."""
-    rows = ["| method | mean length | mean navigation (s) | gap to reference | vs genetic algorithm |", "|---|---:|---:|---:|---:|"]
-    for method in route.get("methods", []):
+    try:
+        summary, settings = route["summary"], route["settings"]
+    except (KeyError, TypeError):
+        raise ValueError(f"--report-route {route_file}: not a multipick route --json file (no summary)") from None
+    rows = [
+        "| method | mean length | mean navigation (s) | above the optimum | vs the genetic algorithm | s per instance |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for row in summary.values():
         rows.append(
-            f"| {method['name']} | {method['mean_length']:.1f} | {method['mean_navigation_s']:.1f} | "
-            f"{method['mean_gap_to_reference']:+.2%} | {method['mean_change_vs_ga']:+.2%} |"
+            f"| {row['label']} | {row['mean_length']:.1f} | {row['mean_navigation_s']:.1f} | {row['mean_gap_pct']:+.2f} % | "
+            f"{row['mean_change_vs_ga_pct']:+.2f} % | {row['mean_s']:.3f} |"
         )
     pictures = []
     for picture in sorted(route_file.parent.glob("*.png")):
         shutil.copyfile(picture, folder / picture.name)
         pictures.append(f"![{picture.stem}]({picture.name})")
-    header = f"## Traversal order\n\n{route.get('instances', '?')} instances of {route.get('points', '?')} picking points."
+    proven = summary.get("reference", {}).get("proven")
+    header = (
+        f"## Traversal order\n\n{settings['instances']} instances of {settings['points']} picking points in "
+        f"[{settings['low']:g}, {settings['high']:g}]², {'open paths' if settings['open'] else 'closed tours'}, platform "
+        f"speed {settings['speed']:g} per s; the reference proved {proven} optima."
+    )
     return "\n\n".join([header, "\n".join(rows), *pictures])

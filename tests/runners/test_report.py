@@ -40,3 +40,16 @@ def test_bad_report_input_is_one_line(tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err
+
+
+def test_report_includes_the_traversal_order_and_its_pictures(tmp_path):
+    route_dir = tmp_path / "route"
+    assert main(["route", "--instances", "2", "--points", "10", "--ga-generations", "10", "--train-minutes", "0.02",
+                 "--kicks", "5", "--out", str(route_dir), "--json", str(route_dir / "route.json")]) == 0  # fmt: skip
+    folder = tmp_path / "report"
+    argv = ["evaluate", "--planner", "apf", "--episodes", "2", "--report", str(folder),
+            "--report-route", str(route_dir / "route.json")]  # fmt: skip
+    assert main(argv) == 0
+    text = (folder / "report.md").read_text()
+    assert "## Traversal order" in text and "| reference (integer program) |" in text and "proved 2 optima" in text
+    assert (folder / "route-instance-0.png").is_file() and "route-instance-0.png" in text
