@@ -64,6 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument("--report-ablation", metavar="PATH", help="a multipick ablate --json file for the report")
     parser.add_argument("--report-route", metavar="PATH", help="a multipick route --json file for the report")
+    parser.add_argument(
+        "--report-pipeline", action="append", default=[], metavar="PATH",
+        help="an evaluate --pipeline --json file for the report (repeatable)",
+    )  # fmt: skip
     parser.add_argument("--record", metavar="FILE.rrd", help="record episodes into a Rerun file (see multipick replay)")
     parser.add_argument(
         "--record-episodes", type=int, default=RECORDED_EPISODES, metavar="N",
@@ -86,8 +90,8 @@ def run(args: argparse.Namespace) -> int:
     methods = parse_methods(args.planner)
     if args.report is not None and args.curve:
         raise ValueError("--report describes one evaluation; it does not combine with --curve")
-    if args.report is None and (args.report_ablation or args.report_route):
-        raise ValueError("--report-ablation and --report-route go into a report; add --report")
+    if args.report is None and (args.report_ablation or args.report_route or args.report_pipeline):
+        raise ValueError("--report-ablation, --report-route and --report-pipeline go into a report; add --report")
     if args.pipeline:
         if len(methods) != 1 or args.curve or args.record:
             raise ValueError("--pipeline takes one --planner method and no --curve or --record")
@@ -144,7 +148,7 @@ def report_folder(args: argparse.Namespace, result: dict) -> None:
     path = write_report(
         folder,
         comparison=result if "methods" in result else None,
-        pipeline=result if "stages" in result else None,
+        pipelines=([result] if "stages" in result else []) + [Path(p) for p in args.report_pipeline],
         run_dir=run_dir,
         ablation=Path(args.report_ablation) if args.report_ablation else None,
         route=Path(args.report_route) if args.report_route else None,

@@ -20,12 +20,21 @@ from runners.comparison import format_number
 def write_report(
     folder: Path,
     comparison: dict | None = None,
-    pipeline: dict | None = None,
+    pipelines: list[dict | Path] = (),
     run_dir: Path | None = None,
     ablation: Path | None = None,
     route: Path | None = None,
 ) -> Path:
-    """Writes ``report.md`` and its plots into ``folder``; returns the Markdown file's path."""
+    """Writes ``report.md`` and its plots into ``folder``; returns the Markdown file's path.
+
+    Args:
+        folder: Where the report goes.
+        comparison: ``evaluate`` results of one or more methods on the same scenes.
+        pipelines: Pipeline results, or ``evaluate --pipeline --json`` files.
+        run_dir: A training run whose learning curve is drawn.
+        ablation: A ``multipick ablate --json`` file.
+        route: A ``multipick route --json`` file (its PNG pictures are copied beside the report).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -33,7 +42,11 @@ def write_report(
     sections = ["# multipick evaluation report"]
     if comparison is not None:
         sections.append(_comparison_section(comparison, folder))
-    if pipeline is not None:
+    for pipeline in pipelines:
+        if isinstance(pipeline, Path):
+            pipeline = _read_json(pipeline, "--report-pipeline")
+        if "stages" not in pipeline:
+            raise ValueError("--report-pipeline: not a multipick evaluate --pipeline --json file (no stages)")
         sections.append(_pipeline_section(pipeline))
     if run_dir is not None and (run_dir / "progress.json").is_file():
         sections.append(_curve_section(run_dir, folder))

@@ -11,12 +11,16 @@ def test_report_of_a_planner_comparison_has_the_table_and_the_plot(tmp_path, cap
            "joint_path_rad_success": 2.0, "training_seconds": 60.0, "training_iterations": 3}  # fmt: skip
     ablation.write_text(json.dumps({"episodes": 4, "seed": 7, "studies": {"obstacle-reward": {"apf": row}}}))
     folder = tmp_path / "report"
+    pipeline = tmp_path / "pipeline.json"
+    pipeline.write_text(json.dumps({"method": "rrt-connect", "task": "pick", "episodes": 2, "seed": 7, "success_rate": 1.0,
+                                    "stages": {"rigid": 1, "flexible": 1, "shifted": 0, "failed": 0}}))  # fmt: skip
     argv = ["evaluate", "--planner", "rrt-connect,apf", "--episodes", "3", "--report", str(folder),
-            "--report-ablation", str(ablation)]  # fmt: skip
+            "--report-ablation", str(ablation), "--report-pipeline", str(pipeline)]  # fmt: skip
     assert main(argv) == 0
     assert f"report: {folder / 'report.md'}" in capsys.readouterr().out
     text = (folder / "report.md").read_text()
     assert "| rrt-connect |" in text and "| apf |" in text and "methods.png" in text
+    assert "The paper's pipeline (rrt-connect)" in text and "| flexible | 1 | 50.0% |" in text
     assert "### obstacle-reward" in text and "| apf | 50.0% | 25.0% |" in text
     assert (folder / "methods.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
