@@ -13,7 +13,7 @@ import json
 import shutil
 from pathlib import Path
 
-from multipick.training.checkpoint import atomic_write_text
+from multipick.files import atomic_write_text
 from runners.comparison import format_number
 
 

@@ -16,7 +16,7 @@ import signal
 import sys
 from pathlib import Path
 
-from multipick.training.checkpoint import atomic_write_text
+from multipick.files import atomic_write_text
 from multipick.training.config import POLICIES, TrainConfig
 from runners.play import parse_overrides
 

@@ -14,9 +14,7 @@ them, so the library is measured on scenes without obstacles.
 
 from __future__ import annotations
 
-import os
 import pickle
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass
@@ -25,6 +23,7 @@ from pathlib import Path
 import torch
 
 from multipick.env.vec_env import VecEnv
+from multipick.files import atomic_save
 from multipick.planners.paths import clear_pose, straight_path_clear
 from multipick.planners.scripted import lowering_pose, straight_step
 from multipick.world.world import World
@@ -205,14 +204,7 @@ class CollectionPathLibrary:
         data = {"format": FORMAT, "version": VERSION}
         data.update({name: getattr(self, name).cpu() for name in TENSOR_FIELDS})
         data.update({name: float(getattr(self, name)) for name in FLOAT_FIELDS})
-        handle, temporary = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(handle, "wb") as file:
-                torch.save(data, file)
-            os.replace(temporary, target)
-        except BaseException:
-            Path(temporary).unlink(missing_ok=True)
-            raise
+        atomic_save(data, target)
         return target
 
     @classmethod

@@ -1,10 +1,8 @@
-"""Checkpoints: atomic writes, finding a run's latest one, and loading a policy for inference."""
+"""Checkpoints: finding a run's latest or best one, and loading a policy for inference (written with ``multipick.files``)."""
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from pathlib import Path
 
 import torch
@@ -17,35 +15,6 @@ CHECKPOINT_PATTERN = re.compile(r"^model_(\d+)\.pt$")
 """A run's checkpoints are ``model_<iterations done>.pt``."""
 BEST_CHECKPOINT = "model_best.pt"
 """The checkpoint that did best on the held-out validation scenes so far."""
-
-
-def atomic_save(payload: dict, path: str | Path) -> None:
-    """Writes ``payload`` with ``torch.save`` so that ``path`` is either the old file or the whole new one."""
-    _atomic_write(path, "wb", lambda stream: torch.save(payload, stream))
-
-
-def atomic_write_text(text: str, path: str | Path) -> None:
-    """Writes a text file atomically."""
-    _atomic_write(path, "w", lambda stream: stream.write(text))
-
-
-def _atomic_write(path: str | Path, mode: str, write) -> None:
-    """Calls ``write(stream)`` on a temporary file beside ``path``, flushes it to disk, renames it over ``path``.
-
-    A crash or a full disk leaves any earlier file at ``path`` untouched, and no temporary file behind.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as stream:
-            write(stream)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
 
 
 def checkpoints(run_dir: str | Path) -> list[tuple[int, Path]]:

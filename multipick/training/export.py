@@ -12,7 +12,8 @@ from pathlib import Path
 import torch
 
 import multipick
-from multipick.training.checkpoint import Policy, atomic_write_text
+from multipick.files import atomic_write_text
+from multipick.training.checkpoint import Policy
 
 ONNX_OPSET = 18
 """ONNX operator set of the exported graph."""

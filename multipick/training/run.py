@@ -11,10 +11,10 @@ import torch
 import torch.distributed as dist
 
 import multipick
+from multipick.files import atomic_write_text
 from multipick.training.agent_rows import AgentRowsEnv
 from multipick.training.checkpoint import (
     BEST_CHECKPOINT,
-    atomic_write_text,
     latest_checkpoint,
     read_checkpoint,
 )

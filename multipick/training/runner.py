@@ -19,8 +19,9 @@ import torch
 import torch.distributed as dist
 from rsl_rl.runners import OnPolicyRunner
 
+from multipick.files import atomic_save
 from multipick.training.agent_rows import AgentRowsEnv
-from multipick.training.checkpoint import BEST_CHECKPOINT, atomic_save, read_checkpoint
+from multipick.training.checkpoint import BEST_CHECKPOINT, read_checkpoint
 from multipick.training.progress import Progress, StopRequest, iteration_stats
 from multipick.training.validation import Validation
 from multipick.training.workers import Workers

@@ -120,7 +120,7 @@ def test_validation_keeps_the_best_checkpoint_and_a_run_folder_resolves_to_it(ti
 
 
 def test_a_failed_checkpoint_write_leaves_the_previous_file_whole(tmp_path, monkeypatch):
-    from multipick.training import checkpoint
+    from multipick import files as checkpoint
 
     path = tmp_path / "model_1.pt"
     checkpoint.atomic_save({"weights": torch.ones(3)}, path)

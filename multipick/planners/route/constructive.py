@@ -21,14 +21,14 @@ this module holds the network, the decoding and the checkpoint format.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
+
+from multipick.files import atomic_save
 
 # File format tag and version of a saved policy.
 FORMAT = "multipick.route-policy"
@@ -261,14 +261,7 @@ def save_policy(policy: RoutePolicy, path: str | Path, training: dict | None = N
         "training": training or {},
         "state_dict": policy.state_dict(),
     }
-    handle, temporary = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as file:
-            torch.save(payload, file)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    atomic_save(payload, path)
     return path
 
 
