@@ -33,6 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="instead: training env-steps/s of --task with and without recording at its default rate",
     )  # fmt: skip
     parser.add_argument(
+        "--stages", action="store_true",
+        help="instead: where a batched step's time goes (kinematics, distances, contacts, rewards, observations, resets)",
+    )  # fmt: skip
+    parser.add_argument(
         "--iterations", type=int, default=20, help="--recording: training iterations per measurement (default: 20)"
     )
     parser.add_argument("--repeats", type=int, default=2, help="--recording: measurements of each setting (default: 2)")
@@ -57,8 +61,12 @@ def run(args: argparse.Namespace) -> int:
     # Check the tasks, device and obstacle count here, before any worker process starts
     for task in tasks:
         multipick.make_vec_env(task, num_envs=1, device=args.device, num_obstacles=args.obstacles)
+    if args.recording and args.stages:
+        raise ValueError("--recording and --stages are two different measurements; pass one")
     if args.recording:
         return bench_recording(args, tasks)
+    if args.stages:
+        return bench_stages(args, tasks, worlds)
     # Each configuration runs in a fresh process, as a training run would: compiled kernels and
     # memory of one measurement do not weigh on the next.
     context = multiprocessing.get_context("spawn")
@@ -91,6 +99,26 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.json:
         write_json(args.json, result)
+    return 0
+
+
+def bench_stages(args: argparse.Namespace, tasks: list[str], worlds: list[int]) -> int:
+    """The stage breakdown of every (task, worlds), each in a fresh process."""
+    from runners.bench_stages import format_stages, measure_stages
+
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(1, maxtasksperchild=1) as pool:
+        rows = [
+            pool.apply(measure_stages, (task, count, args.obstacles, args.seconds, not args.eager, args.device))
+            for task in tasks
+            for count in worlds
+        ]
+    mode = "eager" if args.eager else "compiled"
+    print(f"ms per step and share of it, {mode}, {args.obstacles} obstacle slots, random actions:")
+    print(format_stages(rows))
+    if args.json:
+        write_json(args.json, {"tasks": tasks, "obstacles": args.obstacles, "device": args.device, "compiled": not args.eager,
+                               "rows": rows})  # fmt: skip
     return 0
 
 
