@@ -21,7 +21,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--worlds", default=",".join(map(str, DEFAULT_WORLDS)), help="comma-separated batch sizes (default: 1,64,1024,4096)"
     )
-    parser.add_argument("--obstacles", type=int, default=6, help="obstacle slots per world (default: 6)")
+    parser.add_argument(
+        "--obstacles", default="6", help="comma-separated obstacle slots per world, e.g. 0,6,12 (default: 6)"
+    )
+    parser.add_argument("--plot", metavar="PATH.png", help="also draw ms per step against worlds (one line per task and slots)")
     parser.add_argument("--seconds", type=float, default=3.0, help="timed seconds per measurement (default: 3)")
     parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
@@ -55,12 +58,22 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--seconds={args.seconds} must be > 0")
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads={args.threads} must be >= 1")
+    try:
+        obstacle_counts = [int(k) for k in str(args.obstacles).split(",") if k.strip()]
+    except ValueError:
+        raise ValueError(f"--obstacles={args.obstacles!r} must be comma-separated integers, e.g. 0,6,12") from None
+    if not obstacle_counts:
+        raise ValueError(f"--obstacles={args.obstacles!r} must list obstacle slot counts")
     tasks = [t.strip() for t in args.task.split(",") if t.strip()]
     if not tasks:
         raise ValueError(f"--task={args.task!r} must name at least one task")
     # Check the tasks, device and obstacle count here, before any worker process starts
     for task in tasks:
-        multipick.make_vec_env(task, num_envs=1, device=args.device, num_obstacles=args.obstacles)
+        for count in obstacle_counts:
+            multipick.make_vec_env(task, num_envs=1, device=args.device, **obstacle_fields(count))
+    if (args.recording or args.stages) and len(obstacle_counts) > 1:
+        raise ValueError("--recording and --stages take one --obstacles count")
+    args.obstacles = obstacle_counts[0] if args.recording or args.stages else obstacle_counts
     if args.recording and args.stages:
         raise ValueError("--recording and --stages are two different measurements; pass one")
     if args.recording:
@@ -73,26 +86,43 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     with context.Pool(1, maxtasksperchild=1) as pool:
         for task in tasks:
-            single = pool.apply(measure_single, (task, args.obstacles, args.seconds, args.threads))
-            batched = [
-                pool.apply(measure_batched, (task, count, args.obstacles, args.seconds, args.device, not args.eager, args.threads))
-                for count in worlds
-            ]
-            for row in [single, *batched]:
-                row["task"] = task
-                row["speedup_vs_single"] = row["agent_steps_per_s"] / single["agent_steps_per_s"]
-                rows.append(row)
-    print(f"{'task':<9}{'mode':<12}{'worlds':>8}{'agents':>8}{'env-steps/s':>14}{'agent-steps/s':>15}{'x single':>10}")
+            for slots in obstacle_counts:
+                single = pool.apply(measure_single, (task, slots, args.seconds, args.threads))
+                batched = [
+                    pool.apply(measure_batched, (task, count, slots, args.seconds, args.device, not args.eager, args.threads))
+                    for count in worlds
+                ]
+                for row in [single, *batched]:
+                    row.update(task=task, obstacles=slots)
+                    row["speedup_vs_single"] = row["agent_steps_per_s"] / single["agent_steps_per_s"]
+                    rows.append(row)
+    print(
+        f"{'task':<9}{'mode':<12}{'slots':>6}{'worlds':>8}{'agents':>8}{'env-steps/s':>14}{'agent-steps/s':>15}"
+        f"{'x single':>10}{'ms/step':>9}{'peak MiB':>10}"
+    )
     for row in rows:
         print(
-            f"{row['task']:<9}{row['mode']:<12}{row['worlds']:>8}{row['agents']:>8}{row['env_steps_per_s']:>14,.0f}"
-            f"{row['agent_steps_per_s']:>15,.0f}{row['speedup_vs_single']:>10.1f}"
+            f"{row['task']:<9}{row['mode']:<12}{row['obstacles']:>6}{row['worlds']:>8}{row['agents']:>8}"
+            f"{row['env_steps_per_s']:>14,.0f}{row['agent_steps_per_s']:>15,.0f}{row['speedup_vs_single']:>10.1f}"
+            f"{1e3 * row['worlds'] / row['env_steps_per_s']:>9.2f}{row['peak_mib']:>10,.0f}"
         )
+    memory = memory_limit(rows)
+    for task, estimate in memory.items():
+        if estimate["worlds_in_24_gib"] is None:
+            print(f"{task}: peak memory did not grow between the smallest and largest batch; no limit estimated")
+            continue
+        print(
+            f"{task}: about {estimate['mib_per_1000_worlds']:,.0f} MiB per 1000 worlds above {estimate['base_mib']:,.0f} MiB; "
+            f"about {estimate['worlds_in_24_gib']:,} worlds fit in 24 GiB ({estimate['slots']} obstacle slots)"
+        )
+    if args.plot:
+        plot_scaling(rows, args.plot)
     result = {
         "tasks": tasks,
-        "obstacles": args.obstacles,
+        "obstacles": obstacle_counts,
         "device": args.device,
         "threads": args.threads if args.threads is not None else torch.get_num_threads(),
+        "memory": memory,
         "compiled": not args.eager,
         "seconds_per_measurement": args.seconds,
         "rows": rows,
@@ -199,7 +229,7 @@ def measure_batched(
     """Random-action steps of ``worlds`` batched worlds (finished worlds reset in place, as in training)."""
     if threads is not None:
         torch.set_num_threads(threads)
-    env = multipick.make_vec_env(task, num_envs=worlds, device=device, seed=0, compile=compile, num_obstacles=obstacles)
+    env = multipick.make_vec_env(task, num_envs=worlds, device=device, seed=0, compile=compile, **obstacle_fields(obstacles))
     generator = torch.Generator(device="cpu").manual_seed(0)
     pool = [
         {agent: (torch.rand(worlds, env.action_dim, generator=generator) * 2 - 1).to(device) for agent in env.agents}
@@ -222,14 +252,76 @@ def measure_batched(
         "agents": len(env.agents),
         "env_steps_per_s": rate,
         "agent_steps_per_s": rate * len(env.agents),
+        "peak_mib": peak_memory_mib(env.device),
     }
+
+
+def obstacle_fields(slots: int) -> dict:
+    """Task fields for ``slots`` obstacle slots (each world draws between min(3, slots) and ``slots``)."""
+    return {"num_obstacles": slots, "min_obstacles": min(3, max(slots, 0))}
+
+
+def peak_memory_mib(device: torch.device) -> float:
+    """Peak memory of this process (MiB): resident on the CPU, allocated on CUDA."""
+    if device.type == "cuda":
+        return torch.cuda.max_memory_allocated(device) / 2**20
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
+def memory_limit(rows: list[dict], budget_gib: float = 24.0) -> dict:
+    """Per task, memory per world fitted on its batched rows (largest obstacle count) and how many worlds fit."""
+    estimates = {}
+    for task in dict.fromkeys(row["task"] for row in rows):
+        batched = [r for r in rows if r["task"] == task and r["mode"] != "pettingzoo"]
+        if len(batched) < 2:
+            continue
+        slots = max(r["obstacles"] for r in batched)
+        batched = sorted((r for r in batched if r["obstacles"] == slots), key=lambda r: r["worlds"])
+        small, large = batched[0], batched[-1]
+        if large["worlds"] == small["worlds"]:
+            continue
+        per_world = max(large["peak_mib"] - small["peak_mib"], 0.0) / (large["worlds"] - small["worlds"])
+        base = small["peak_mib"] - per_world * small["worlds"]
+        fit = int((budget_gib * 1024 - base) / per_world) if per_world > 0 else None
+        estimates[task] = {"slots": slots, "mib_per_1000_worlds": 1000 * per_world, "base_mib": base, "worlds_in_24_gib": fit}
+    return estimates
+
+
+def plot_scaling(rows: list[dict], path: str) -> None:
+    """Milliseconds per batched step against worlds, log-log, one line per task and obstacle count."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, ax = plt.subplots(figsize=(6.5, 4))
+    for task in dict.fromkeys(r["task"] for r in rows):
+        for slots in dict.fromkeys(r["obstacles"] for r in rows):
+            line = sorted((r for r in rows if r["task"] == task and r["obstacles"] == slots and r["mode"] != "pettingzoo"),
+                          key=lambda r: r["worlds"])  # fmt: skip
+            if line:
+                ax.loglog([r["worlds"] for r in line], [1e3 * r["worlds"] / r["env_steps_per_s"] for r in line], "o-",
+                          label=f"{task}, {slots} obstacle slots")  # fmt: skip
+    ax.set_xlabel("worlds stepped at once")
+    ax.set_ylabel("ms per batched step")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    figure.tight_layout()
+    from pathlib import Path
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    print(f"wrote {path}")
 
 
 def measure_single(task: str, obstacles: int, seconds: float, threads: int | None = None) -> dict:
     """The single-world PettingZoo loop with numpy actions, resetting after each episode."""
     if threads is not None:
         torch.set_num_threads(threads)
-    env = multipick.make_env(task, seed=0, num_obstacles=obstacles)
+    env = multipick.make_env(task, seed=0, **obstacle_fields(obstacles))
     rng = np.random.default_rng(0)
     env.reset(seed=0)
     steps, start = 0, time.perf_counter()
@@ -244,16 +336,15 @@ def measure_single(task: str, obstacles: int, seconds: float, threads: int | Non
             break
     rate = steps / elapsed
     agents = len(env.possible_agents)
-    return {"mode": "pettingzoo", "worlds": 1, "agents": agents, "env_steps_per_s": rate, "agent_steps_per_s": rate * agents}
+    return {"mode": "pettingzoo", "worlds": 1, "agents": agents, "env_steps_per_s": rate, "agent_steps_per_s": rate * agents,
+            "peak_mib": peak_memory_mib(torch.device("cpu"))}  # fmt: skip
 
 
 def write_json(path: str, result: dict) -> None:
-    """Writes JSON atomically (a temporary file renamed over the target)."""
+    """Writes JSON atomically (see :mod:`multipick.files`) and says where."""
     from pathlib import Path
 
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    temporary = target.with_suffix(target.suffix + ".tmp")
-    temporary.write_text(json.dumps(result, indent=2) + "\n")
-    temporary.replace(target)
-    print(f"wrote {target}")
+    from multipick.files import atomic_write_text
+
+    atomic_write_text(json.dumps(result, indent=2) + "\n", path)
+    print(f"wrote {Path(path)}")

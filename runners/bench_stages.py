@@ -16,6 +16,7 @@ from collections import defaultdict
 import torch
 
 import multipick
+from runners.bench import obstacle_fields
 
 STAGES = (
     "kinematics", "obstacle distances", "arm contacts", "bunch contacts", "rewards", "task", "observations", "resets",
@@ -34,7 +35,7 @@ def measure_stages(
     Returns:
         ``task``, ``worlds``, ``steps``, ``step_ms`` and ``stages_ms`` / ``share`` per :data:`STAGES`.
     """
-    env = multipick.make_vec_env(task, num_envs=worlds, seed=0, device=device, num_obstacles=obstacles, compile=compile)
+    env = multipick.make_vec_env(task, num_envs=worlds, seed=0, device=device, compile=compile, **obstacle_fields(obstacles))
     spent: dict[str, float] = defaultdict(float)
     synchronize = torch.cuda.synchronize if env.device.type == "cuda" else (lambda: None)
 

@@ -39,6 +39,8 @@ def test_help_lists_the_commands(capsys):
         (["bench", "--worlds", "many"], "--worlds='many'"),
         (["bench", "--seconds", "0"], "--seconds=0"),
         (["bench", "--obstacles", "-1"], "num_obstacles=-1"),
+        (["bench", "--obstacles", "six"], "--obstacles='six' must be comma-separated integers"),
+        (["bench", "--stages", "--obstacles", "0,6"], "--recording and --stages take one --obstacles count"),
         (["bench", "--device", "abacus"], "device='abacus'"),
         (["bench", "--task", "pick,harvest"], "unknown task 'harvest'"),
         (["library", "--episodes", "0"], "--episodes=0"),
@@ -83,3 +85,14 @@ def test_library_command_replays_a_saved_library_and_writes_json(tmp_path, capsy
     assert f"loaded from {saved}" in out and "planned from scratch" in out and "library (replays)" in out
     result = json.loads(report.read_text())
     assert result["episodes"] == 3 and result["scratch_ms"] > 0 and result["library_ms"] > 0
+
+
+def test_bench_scales_over_obstacle_counts_and_draws_the_plot(tmp_path):
+    report, picture = tmp_path / "bench.json", tmp_path / "scaling.png"
+    argv = ["bench", "--task", "pick", "--worlds", "2,8", "--obstacles", "0,3", "--seconds", "0.1", "--eager",
+            "--plot", str(picture), "--json", str(report)]  # fmt: skip
+    assert main(argv) == 0
+    result = json.loads(report.read_text())
+    assert sorted({(row["obstacles"], row["worlds"]) for row in result["rows"]}) == [(0, 1), (0, 2), (0, 8), (3, 1), (3, 2), (3, 8)]
+    assert all(row["peak_mib"] > 0 for row in result["rows"]) and "pick" in result["memory"]
+    assert picture.read_bytes()[:4] == b"\x89PNG"
