@@ -41,7 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--apf", action="append", default=[], metavar="FIELD=VALUE",
-        help="a potential-field setting, e.g. --apf repulsion=1e-5 (fields: see PotentialFieldConfig)",
+        help="a potential-field setting, e.g. --apf repulsion=1e-5 (fields: attraction, switch_distance, repulsion, "
+        "influence, min_gap, gain, avoid_flexible)",
     )  # fmt: skip
     parser.add_argument(
         "--pipeline", action="store_true",
