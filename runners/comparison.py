@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import statistics
 import time
+from dataclasses import replace
 
 import torch
 
@@ -75,12 +76,7 @@ def evaluate_method(
         ``first_move_ms`` (single-world time before the first move), ``no_path`` (RRT-Connect
         queries that found none) and ``per_episode`` lists for comparisons on common scenes.
     """
-    if method not in METHODS:
-        raise ValueError(f"--planner {method!r} is not a method; allowed: {', '.join(METHODS)}")
-    if method != "policy" and task not in PLANNER_TASKS:
-        raise ValueError(f"--planner {method} plans for one arm and one target; allowed tasks: {', '.join(PLANNER_TASKS)}")
-    if method == "policy" and policy is None:
-        raise ValueError("--planner policy needs --checkpoint PATH")
+    check_method(method, task, policy)
     overrides = dict(overrides or {})
     parts, joint_paths, plan_times, no_path = [], [], [], 0
     for first in range(0, episodes, BATCH):
@@ -91,17 +87,9 @@ def evaluate_method(
             policy.check_env(env)
         if recording is not None:
             recording.watch(env)
-        if method == "policy":
-            act = policy
-        elif method == "apf":
-            field = PotentialField(env, apf)
-            act = lambda obs, field=field: field.actions()  # noqa: E731
-        else:
-            plans = plan_paths(env, rrt)
-            plan_times += [plan.seconds for plan in plans]
-            no_path += sum(plan.waypoints is None for plan in plans)
-            follower = PathFollower(env, [plan.waypoints for plan in plans], env.agents[0])
-            act = lambda obs, follower=follower: follower.actions()  # noqa: E731
+        act, plans = method_actor(method, env, policy, rrt, apf)
+        plan_times += [plan.seconds for plan in plans]
+        no_path += sum(plan.waypoints is None for plan in plans)
         joint = JointPath(env)
         parts.append(run_episodes(env, act, on_step=joint))
         joint_paths.append(joint.length.cpu())
@@ -127,6 +115,39 @@ def evaluate_method(
         per_episode={"success": success.tolist(), "tool_path_m": tool_path.tolist(), "joint_path_rad": joint_path.tolist()},
     )
     return summary
+
+
+def check_method(method: str, task: str, policy=None) -> None:
+    """Raises a one-line ``ValueError`` unless ``method`` can drive ``task`` (the policy needs a checkpoint)."""
+    if method not in METHODS:
+        raise ValueError(f"--planner {method!r} is not a method; allowed: {', '.join(METHODS)}")
+    if method != "policy" and task not in PLANNER_TASKS:
+        raise ValueError(f"--planner {method} plans for one arm and one target; allowed tasks: {', '.join(PLANNER_TASKS)}")
+    if method == "policy" and policy is None:
+        raise ValueError("--planner policy needs --checkpoint PATH")
+
+
+def method_actor(method: str, env: VecEnv, policy=None, rrt=None, apf=None, avoid_flexible: bool | None = None):
+    """What drives ``env``'s worlds for ``method``, and the RRT-Connect plans it follows (none for the others).
+
+    Args:
+        avoid_flexible: Whether the planners treat flexible obstacles as obstacles; None keeps the
+            potential field's own setting and plans RRT-Connect around every obstacle.
+
+    Returns:
+        ``(act, plans)``: an actor for :func:`run_episodes` and a list of :class:`PlannedPath`.
+    """
+    if method == "policy":
+        return policy, []
+    if method == "apf":
+        config = apf or PotentialFieldConfig()
+        if avoid_flexible is not None:
+            config = replace(config, avoid_flexible=avoid_flexible)
+        field = PotentialField(env, config)
+        return (lambda obs: field.actions()), []
+    plans = plan_paths(env, rrt, avoid_flexible=True if avoid_flexible is None else avoid_flexible)
+    follower = PathFollower(env, [plan.waypoints for plan in plans], env.agents[0])
+    return (lambda obs: follower.actions()), plans
 
 
 def plan_paths(env: VecEnv, config: RRTConnectConfig | None, avoid_flexible: bool = True) -> list:

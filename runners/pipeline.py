@@ -17,17 +17,14 @@ What an attempt means per method:
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import torch
 
 import multipick
 from multipick.env.episodes import run_episodes
 from multipick.env.vec_env import VecEnv
-from multipick.planners.follower import PathFollower
-from multipick.planners.potential_field import PotentialField, PotentialFieldConfig
+from multipick.planners.potential_field import PotentialFieldConfig
 from multipick.planners.rrt_connect import RRTConnectConfig
-from runners.comparison import BATCH, METHODS, PLANNER_TASKS, plan_paths
+from runners.comparison import BATCH, PLANNER_TASKS, check_method, method_actor
 
 STAGES = ("rigid", "flexible", "shifted", "failed")
 """How a target ended: the stage that succeeded, or failed after every shift."""
@@ -40,15 +37,7 @@ def attempt(method: str, env: VecEnv, avoid_flexible: bool, policy=None, rrt=Non
 
     With ``avoid_flexible`` a success counts only if no flexible obstacle was pushed either.
     """
-    if method == "policy":
-        act = policy
-    elif method == "apf":
-        field = PotentialField(env, replace(apf or PotentialFieldConfig(), avoid_flexible=avoid_flexible))
-        act = lambda obs: field.actions()  # noqa: E731
-    else:
-        plans = plan_paths(env, rrt, avoid_flexible=avoid_flexible)
-        follower = PathFollower(env, [plan.waypoints for plan in plans], env.agents[0])
-        act = lambda obs: follower.actions()  # noqa: E731
+    act, _ = method_actor(method, env, policy, rrt, apf, avoid_flexible)
     stats = run_episodes(env, act).stats[env.agents[0]]
     success = stats["success"].bool()
     if avoid_flexible:
@@ -73,12 +62,9 @@ def run_pipeline(
         ``stages`` (count per :data:`STAGES`), ``success_rate``, ``shift_used`` (how often each
         platform shift was the one that worked) and ``per_episode`` stages.
     """
-    if method not in METHODS:
-        raise ValueError(f"--planner {method!r} is not a method; allowed: {', '.join(METHODS)}")
+    check_method(method, task, policy)
     if task not in PLANNER_TASKS:
         raise ValueError(f"--pipeline picks one target per scene; allowed tasks: {', '.join(PLANNER_TASKS)}")
-    if method == "policy" and policy is None:
-        raise ValueError("--planner policy needs --checkpoint PATH")
     overrides = {**(overrides or {}), "flexible": True}
     stage: list[str] = []
     shift_used = [0] * len(PLATFORM_SHIFTS)
