@@ -236,6 +236,7 @@ def measure_batched(
         for _ in range(16)
     ]
     env.reset()
+    env.world.draw_next_scenes()  # as training's first reset does: the timed resets then draw ahead in full batches
     for i in range(30):  # warm-up: compiles the step and the reset for the shapes they meet
         env.step(pool[i % len(pool)])
     steps, start = 0, time.perf_counter()

@@ -57,6 +57,7 @@ def measure_stages(
     env.observations = timed("observations", env.observations)
     env._reset_idx = timed("resets", env._reset_idx)
 
+    world.draw_next_scenes()  # as training's first reset does: the timed resets then draw ahead in full batches
     generator = torch.Generator(device=env.device).manual_seed(0)
 
     def random_actions():

@@ -123,11 +123,12 @@ class VecEnv:
         self._reset_idx(ids)
         return self.observations(), self._infos(None, None)
 
-    def _reset_idx(self, env_ids: torch.Tensor) -> None:
-        """New scenes and fresh episode bookkeeping for the given worlds."""
+    def _reset_idx(self, env_ids: torch.Tensor, draw_ahead: bool = False) -> None:
+        """New scenes and fresh episode bookkeeping for the given worlds (``draw_ahead``: see
+        :meth:`World.reset_idx`; the resets inside ``step`` draw ahead)."""
         if env_ids.numel() == 0:
             return
-        self.world.reset_idx(env_ids)
+        self.world.reset_idx(env_ids, draw_ahead=draw_ahead)
         self._restart_episodes(env_ids)
 
     def shift_platform(self, env_ids: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
@@ -226,7 +227,7 @@ class VecEnv:
         for observer in self.step_observers:
             observer(self, action, targets, step_terms, episode)
         if self.autoreset and episode is not None:
-            self._reset_idx(done.nonzero(as_tuple=True)[0])
+            self._reset_idx(done.nonzero(as_tuple=True)[0], draw_ahead=True)
 
         observations = self.observations()
         rewards = {agent: reward[:, i] for i, agent in enumerate(self.agents)}

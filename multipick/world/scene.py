@@ -214,13 +214,32 @@ def fixture_gap(
     Returns:
         ``(...)``.
     """
-    gap = (capsules[..., 2].amin(dim=-1) - radii - config.ground_z).amin(dim=-1)
+    return capsule_fixture_gap(capsules, radii, config, box).amin(dim=-1)
+
+
+def capsule_fixture_gap(
+    capsules: torch.Tensor,
+    radius: torch.Tensor | float,
+    config: SceneConfig,
+    box: tuple[torch.Tensor, torch.Tensor] | None,
+) -> torch.Tensor:
+    """Gap between each capsule and the deck or the collection box, whichever is nearer.
+
+    Args:
+        capsules: Capsule segments, ``(..., 2, 3)``.
+        radius: Their radii, broadcastable to ``(...)``.
+        box: ``(centre (3,), half_extents (3,))`` of the box, or None.
+
+    Returns:
+        ``(...)``.
+    """
+    gap = capsules[..., 2].amin(dim=-1) - radius - config.ground_z
     if box is not None:
         centre, half = box
         box_gap, _ = capsule_obb_distance(
-            capsules[..., 0, :], capsules[..., 1, :], radii, centre, torch.eye(3, device=centre.device), half
+            capsules[..., 0, :], capsules[..., 1, :], radius, centre, torch.eye(3, device=centre.device), half
         )
-        gap = torch.minimum(gap, box_gap.amin(dim=-1))
+        gap = torch.minimum(gap, box_gap)
     return gap
 
 

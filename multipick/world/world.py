@@ -9,16 +9,19 @@ import torch
 from multipick.geometry.distance import (
     capsule_capsule_distance,
     capsule_obb_distance,
+    obb_support_half_widths,
     segment_obb_penetration,
 )
 from multipick.robot.arm import Arm
 from multipick.world.config import SceneConfig
+from multipick.world.next_scenes import NextScenes
 from multipick.world.random import stream_keys, world_seeds
 from multipick.world.scene import (
     Obstacles,
     assign_cells,
     box_bounds,
     bunch_round,
+    capsule_fixture_gap,
     fixture_gap,
     grid_cells,
     sample_bunches,
@@ -28,7 +31,7 @@ from multipick.world.scene import (
 # Gap reported for pairs beyond any use (observations clip well below it).
 FAR = 10.0
 # Most worlds whose scenes are drawn in one call.
-DRAW_CHUNK = 32
+DRAW_CHUNK = 128
 ROLES = ("picker", "collector")
 
 
@@ -147,6 +150,7 @@ class World:
             present=torch.zeros(B, K, dtype=torch.bool, device=dev),
         )
         self.obstacle_support = torch.zeros(B, K, 3, device=dev)  # half-widths along world axes
+        self.next_scenes = NextScenes(B, dev)  # scenes drawn ahead (see reset_idx)
 
         # Contact geometry of the current configuration
         self.obstacle_gap = torch.full((B, A, L, K), FAR, device=dev)  # capsule–obstacle distance
@@ -169,31 +173,69 @@ class World:
         self.world_seed[env_ids] = seeds.to(self.device, torch.int64)
         self.episode[env_ids] = 0 if episodes is None else episodes.to(self.device, torch.int64)
 
-    def reset_idx(self, env_ids: torch.Tensor) -> None:
+    def reset_idx(self, env_ids: torch.Tensor, draw_ahead: bool = False) -> None:
         """Draws new scenes for the given worlds and puts their arms in the episode's start pose.
 
         Args:
             env_ids: Indices of the worlds to reset, ``(m,)`` int64.
+            draw_ahead: Take each world's scene from those drawn ahead (see :mod:`.next_scenes`) and
+                top those up in full batches: the same scenes, drawn at less cost per world when a
+                few worlds reset at a time, as in training. Worlds whose scene is not drawn ahead
+                are drawn in the same batch.
         """
         if env_ids.numel() == 0:
             return
         keys = stream_keys(self.world_seed[env_ids], self.episode[env_ids])
         self.episode[env_ids] += 1
-        stem, hold, cells, goal_q, obstacles, geometry = self._draw_scenes(keys)
-        self.stem_point[env_ids] = stem
-        self.hold_point[env_ids] = hold
-        self.bunch_cell[env_ids] = cells
-        self.goal_q[env_ids] = goal_q
-        for name in ("centre", "rotation", "half_extents", "flexible", "present"):
-            getattr(self.obstacles, name)[env_ids] = getattr(obstacles, name)
-        self.obstacle_support[env_ids] = obstacles.support
-        self.episode_start_q[env_ids] = geometry[0]
+        if not draw_ahead:
+            self._store_scenes(env_ids, self._draw_scenes(keys))
+            return
+
+        # The held scenes, and the scenes still missing: those of worlds not drawn ahead
+        ready = self.next_scenes.ready(env_ids, keys)
+        scenes = self.next_scenes.take(env_ids)
+        missing = (~ready).nonzero(as_tuple=True)[0]
+        # Next scenes to draw with them: as many full batches as the worlds waiting for one allow
+        next_keys = stream_keys(self.world_seed, self.episode)  # (B,)
+        waiting = self.next_scenes.waiting(next_keys)
+        chunk, needed = self.draw_chunk, missing.numel()
+        batches = (needed + waiting.numel()) // chunk
+        if needed:
+            batches = max(batches, -(-needed // chunk))
+        ahead = waiting[: max(0, min(waiting.numel(), batches * chunk - needed))]
+        if needed or ahead.numel():
+            drawn = self._draw_scenes(torch.cat((keys[missing], next_keys[ahead])))
+            if scenes is None:
+                scenes = [field[:needed] for field in drawn]
+            else:
+                for field, value in zip(scenes, drawn):
+                    field[missing] = value[:needed]
+            self.next_scenes.store(ahead, next_keys[ahead], [field[needed:] for field in drawn])
+        self._store_scenes(env_ids, scenes)
+
+    def draw_next_scenes(self) -> None:
+        """Draws ahead the next scene of every world that has none drawn (the first reset that draws
+        ahead does this too): what a benchmark calls before it times resets that draw ahead."""
+        next_keys = stream_keys(self.world_seed, self.episode)
+        waiting = self.next_scenes.waiting(next_keys)
+        if waiting.numel():
+            self.next_scenes.store(waiting, next_keys[waiting], self._draw_scenes(next_keys[waiting]))
+
+    def _store_scenes(self, env_ids: torch.Tensor, scenes: list[torch.Tensor]) -> None:
+        """Makes ``scenes`` (fields in the order of :attr:`_SCENE`, each ``(m, ...)``) the scenes of ``env_ids``."""
+        for name, value in zip(self._SCENE, scenes):
+            owner = self.obstacles if name in self._OBSTACLE else self
+            getattr(owner, name)[env_ids] = value
+        o = self.obstacles
+        self.obstacle_support[env_ids] = obb_support_half_widths(o.rotation[env_ids], o.half_extents[env_ids])
+        self.episode_start_q[env_ids] = self.q[env_ids]
         self.carrying[env_ids] = self.start_holding
-        for name, value in zip(self._GEOMETRY, geometry):
-            getattr(self, name)[env_ids] = value
 
     # What :meth:`_configured` returns, by attribute name
     _GEOMETRY = ("q", "joint_points", "link_capsules", "obstacle_gap", "closest_param", "bunch_gap", "rigid_contact")
+    # A scene's fields, as :meth:`_draw_scenes` returns them (obstacle fields belong to :attr:`obstacles`)
+    _OBSTACLE = ("centre", "rotation", "half_extents", "flexible", "present")
+    _SCENE = ("stem_point", "hold_point", "bunch_cell", "goal_q", *_OBSTACLE, *_GEOMETRY)
 
     def place_arms(self, env_ids: torch.Tensor, q: torch.Tensor) -> None:
         """Puts the arms of the given worlds in configuration ``q`` ``(m, A, n)`` and updates their contacts."""
@@ -229,9 +271,9 @@ class World:
         self.place_arms(env_ids, self.episode_start_q[env_ids])
         return reaches
 
-    def _draw_scenes(self, keys: torch.Tensor):
-        """New scenes for the streams ``keys`` ``(m,)``: stems, hold points, cells, goal poses, obstacles,
-        and the start pose's geometry (see :attr:`_GEOMETRY`).
+    def _draw_scenes(self, keys: torch.Tensor) -> list[torch.Tensor]:
+        """New scenes for the streams ``keys`` ``(m,)``: the fields of :attr:`_SCENE`, each ``(m, ...)``
+        (stems, hold points, cells, goal poses, obstacles and the start pose's geometry).
 
         The worlds are drawn in chunks of :attr:`draw_chunk` (the last one padded by repeating its
         last key), so that the compiled draws always see the same shapes.
@@ -246,10 +288,7 @@ class World:
             )
             cells = assign_cells(block, self.num_bunches, self.num_cells)
             parts.append((stem, hold, cells, goal_q, *self._draw_obstacles(block, stem, hold, cells, goal_q)))
-        stem, hold, cells, goal_q, centre, rotation, half, flexible, present, *geometry = (
-            torch.cat(field)[:m] for field in zip(*parts)
-        )
-        return stem, hold, cells, goal_q, Obstacles(centre, rotation, half, flexible, present), geometry
+        return [torch.cat(field)[:m] for field in zip(*parts)]
 
     def _obstacles_for(self, keys, stem, hold, cells, goal_q):
         """Obstacles of new scenes near each arm's way to its targets, clear of every target and pose,
@@ -368,30 +407,38 @@ class World:
         return q, points, capsules, gap, param, bunch_gap, rigid_contact
 
     def _arm_contacts(self, capsules, gap, flexible):
-        """Whether each arm touches a rigid obstacle, the deck, the box or another arm, ``(m, A)``."""
+        """Whether each arm touches a rigid obstacle, the deck, the box or another arm, ``(m, A)``.
+
+        The fixture and arm–arm gaps are computed worlds last (see :meth:`_capsule_obstacle_distance`).
+        """
         rigid = ~flexible if self.scene.flexible else torch.ones_like(flexible)  # (m, K)
-        touching_rigid = (gap < 0) & rigid[:, None, None, :]  # (m, A, L, K)
-        rigid_contact = touching_rigid.flatten(2).any(dim=-1) | (fixture_gap(capsules, self.link_radii, self.scene, self.box) < 0)
+        touching_rigid = ((gap < 0) & rigid[:, None, None, :]).flatten(2).any(dim=-1)  # (m, A)
+        links = capsules.permute(1, 2, 0, 3, 4)  # (A, L, m, 2, 3)
+        fixture = capsule_fixture_gap(links, self.link_radii[:, :, None], self.scene, self.box).amin(dim=1)  # (A, m)
+        rigid_contact = touching_rigid | (fixture.T < 0)
         if self.num_arms > 1:
-            rigid_contact = rigid_contact | (self.arm_gaps(capsules) < 0)
+            rigid_contact = rigid_contact | (self._arm_gaps(links).T < 0)
         return rigid_contact
 
     def _bunch_contacts(self, points, capsules, centre, rotation, half_extents, flexible, carrying):
         """The carried bunch's obstacle distances ``(m, K)`` (``FAR`` when nothing is carried) and
         whether it touches a rigid obstacle, the deck, the box or the picker, as a contact of the
-        collector ``(m, A)``."""
+        collector ``(m, A)``. Computed worlds last (see :meth:`_capsule_obstacle_distance`)."""
         device = points.device
         rigid = ~flexible if self.scene.flexible else torch.ones_like(flexible)  # (m, K)
-        bunch = self.bunch_capsule(points[:, self.collector, -1])  # (m, 2, 3)
+        bunch = self.bunch_capsule(points[:, self.collector, -1]).transpose(0, 1)  # (2, m, 3)
         radius = self.scene.bunch_radius
-        bunch_gap, _ = capsule_obb_distance(bunch[:, None, 0], bunch[:, None, 1], radius, centre, rotation, half_extents)
+        bunch_gap, _ = capsule_obb_distance(
+            bunch[0], bunch[1], radius, centre.transpose(0, 1), rotation.transpose(0, 1), half_extents.transpose(0, 1)
+        )  # (K, m)
+        bunch_gap = bunch_gap.T  # (m, K)
         touch = ((bunch_gap < 0) & rigid).any(dim=-1)
-        touch = touch | (fixture_gap(bunch.unsqueeze(1), torch.full((1,), radius, device=device), self.scene, self.box) < 0)
+        touch = touch | (capsule_fixture_gap(bunch.transpose(0, 1), radius, self.scene, self.box) < 0)
         if self.picker is not None:
-            picker = capsules[:, self.picker]  # (m, L, 2, 3)
+            picker = capsules[:, self.picker].transpose(0, 1)  # (L, m, 2, 3)
             picker_gap = capsule_capsule_distance(
-                bunch[:, None, 0], bunch[:, None, 1], radius, picker[:, :, 0], picker[:, :, 1], self.link_radii[self.picker]
-            ).amin(dim=-1)  # fmt: skip
+                bunch[0], bunch[1], radius, picker[:, :, 0], picker[:, :, 1], self.link_radii[self.picker][:, None]
+            ).amin(dim=0)  # fmt: skip
             touch = touch | (picker_gap < 0)
         touch = touch & carrying
         bunch_gap = torch.where(carrying.unsqueeze(-1), bunch_gap, torch.full_like(bunch_gap, FAR))
@@ -409,18 +456,22 @@ class World:
         Args:
             capsules: Capsule segments of every arm, ``(B, A, L, 2, 3)``.
         """
+        return self._arm_gaps(capsules.permute(1, 2, 0, 3, 4)).T
+
+    def _arm_gaps(self, links: torch.Tensor) -> torch.Tensor:
+        """:meth:`arm_gaps` of capsules laid out worlds last, ``(A, L, m, 2, 3)``: ``(A, m)``."""
         A = self.num_arms
         radii = self.link_radii  # (A, L)
-        gaps = [torch.full(capsules.shape[:1], FAR, device=capsules.device) for _ in range(A)]
+        gaps = [torch.full(links.shape[2:3], FAR, device=links.device) for _ in range(A)]
         for i in range(A):
             for j in range(i + 1, A):
                 gap = capsule_capsule_distance(
-                    capsules[:, i, :, None, 0], capsules[:, i, :, None, 1], radii[i][:, None],
-                    capsules[:, j, None, :, 0], capsules[:, j, None, :, 1], radii[j][None, :],
-                ).flatten(1).amin(dim=-1)  # (B,) over every capsule pair  # fmt: skip
+                    links[i, :, None, :, 0], links[i, :, None, :, 1], radii[i][:, None, None],
+                    links[j, None, :, :, 0], links[j, None, :, :, 1], radii[j][None, :, None],
+                ).flatten(0, 1).amin(dim=0)  # (m,) over every capsule pair  # fmt: skip
                 gaps[i] = torch.minimum(gaps[i], gap)
                 gaps[j] = torch.minimum(gaps[j], gap)
-        return torch.stack(gaps, dim=1)
+        return torch.stack(gaps)
 
     @property
     def tool_point(self) -> torch.Tensor:
@@ -480,12 +531,21 @@ class World:
         return points, capsules
 
     def _capsule_obstacle_distance(self, capsules, centre, rotation, half_extents):
-        """Distances ``(m, A, L, K)`` between capsules ``(m, A, L, 2, 3)`` and boxes ``(m, K, ...)``."""
-        return capsule_obb_distance(
-            capsules[..., 0, :].unsqueeze(-2),
-            capsules[..., 1, :].unsqueeze(-2),
-            self.link_radii[None, :, :, None],
-            centre[:, None, None],
-            rotation[:, None, None],
-            half_extents[:, None, None],
-        )
+        """Distances ``(m, A, L, K)`` between capsules ``(m, A, L, 2, 3)`` and boxes ``(m, K, ...)``, with
+        the closest segment parameters ``(m, A, L, K)``.
+
+        The pairs are laid out worlds last, ``(A, L, K, m)``, and the results returned as views in
+        the world-first order: a compiled kernel then vectorises over the worlds, not over the few
+        obstacle slots (2–3× faster on CPU, the same values).
+        """
+        start = capsules[..., 0, :].permute(1, 2, 0, 3).unsqueeze(2)  # (A, L, 1, m, 3)
+        end = capsules[..., 1, :].permute(1, 2, 0, 3).unsqueeze(2)
+        gap, param = capsule_obb_distance(
+            start,
+            end,
+            self.link_radii[:, :, None, None],
+            centre.transpose(0, 1),  # (K, m, 3)
+            rotation.transpose(0, 1),
+            half_extents.transpose(0, 1),
+        )  # (A, L, K, m)
+        return gap.permute(3, 0, 1, 2), param.permute(3, 0, 1, 2)
