@@ -44,6 +44,8 @@ class TrainConfig:
     """Activation of the hidden layers."""
     init_std: float = 1.0
     """Initial standard deviation of the Gaussian actions (actions span [-1, 1])."""
+    max_std: float | None = None
+    """Largest standard deviation of the Gaussian actions, None for no bound (beyond ±1 actions are clipped)."""
     learning_rate: float = 1e-3
     """Adam's initial learning rate (adapted to ``desired_kl``)."""
     learning_epochs: int = 4
@@ -94,6 +96,8 @@ class TrainConfig:
         check_range("record_worlds", self.record_worlds, 1)
         check_range("learning_rate", self.learning_rate, 0.0, open_low=True)
         check_range("init_std", self.init_std, 0.0, open_low=True)
+        if self.max_std is not None:
+            check_range("max_std", self.max_std, self.init_std)
         check_range("gamma", self.gamma, 0.0, 1.0)
         check_range("lam", self.lam, 0.0, 1.0)
         if self.iterations is not None:
@@ -126,7 +130,10 @@ class TrainConfig:
             "actor": {
                 "class_name": model,
                 **common,
-                "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": self.init_std, "std_type": "log"},
+                "distribution_cfg": {
+                    "class_name": "GaussianDistribution", "init_std": self.init_std, "std_type": "log",
+                    **({} if self.max_std is None else {"std_range": (1e-6, self.max_std)}),
+                },  # fmt: skip
             },
             "critic": {"class_name": model, **common},
             "algorithm": {

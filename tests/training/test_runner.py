@@ -135,3 +135,13 @@ def test_a_failed_checkpoint_write_leaves_the_previous_file_whole(tmp_path, monk
     monkeypatch.undo()
     assert torch.equal(torch.load(path, weights_only=True)["weights"], torch.ones(3))
     assert [p.name for p in tmp_path.iterdir()] == ["model_1.pt"]  # no temporary file left behind
+
+
+def test_max_std_bounds_the_action_noise(tiny_config):
+    with pytest.raises(ValueError, match="max_std"):
+        tiny_config(max_std=0.5).validate()  # below init_std 1.0
+    summary = run_training(tiny_config(max_std=1.0, entropy_coef=1.0, iterations=3), quiet=True)  # entropy pushes it up
+    distribution = Policy.load(summary["run_dir"]).actor.distribution
+    assert float(distribution.log_std_param.exp().max()) > 1.0  # the learned parameter went past the bound
+    distribution.update(torch.zeros(2, distribution.output_dim))
+    assert float(distribution.std.max()) <= 1.0 + 1e-6  # the noise actually drawn stays inside it
