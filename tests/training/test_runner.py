@@ -142,6 +142,6 @@ def test_max_std_bounds_the_action_noise(tiny_config):
         tiny_config(max_std=0.5).validate()  # below init_std 1.0
     summary = run_training(tiny_config(max_std=1.0, entropy_coef=1.0, iterations=3), quiet=True)  # entropy pushes it up
     distribution = Policy.load(summary["run_dir"]).actor.distribution
-    assert float(distribution.log_std_param.exp().max()) > 1.0  # the learned parameter went past the bound
+    assert float(distribution.log_std_param.detach().exp().max()) > 1.0  # the learned parameter went past the bound
     distribution.update(torch.zeros(2, distribution.output_dim))
     assert float(distribution.std.max()) <= 1.0 + 1e-6  # the noise actually drawn stays inside it
