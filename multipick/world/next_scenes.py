@@ -35,10 +35,8 @@ class NextScenes:
         """Worlds whose next scene (stream key ``next_keys`` ``(B,)``) is not drawn yet, ``(w,)`` int64."""
         return (self.key != next_keys).nonzero(as_tuple=True)[0]
 
-    def take(self, env_ids: torch.Tensor) -> list[torch.Tensor] | None:
-        """Copies of the held scene fields of the worlds ``env_ids``, each ``(m, ...)``; None before any is drawn."""
-        if self.fields is None:
-            return None
+    def take(self, env_ids: torch.Tensor) -> list[torch.Tensor]:
+        """Copies of the held scene fields of the worlds ``env_ids``, each ``(m, ...)`` (after a :meth:`store`)."""
         return [field[env_ids] for field in self.fields]
 
     def store(self, env_ids: torch.Tensor, keys: torch.Tensor, fields: list[torch.Tensor]) -> None:

@@ -191,35 +191,36 @@ class World:
             self._store_scenes(env_ids, self._draw_scenes(keys))
             return
 
-        # The held scenes, and the scenes still missing: those of worlds not drawn ahead
-        ready = self.next_scenes.ready(env_ids, keys)
-        scenes = self.next_scenes.take(env_ids)
-        missing = (~ready).nonzero(as_tuple=True)[0]
+        # The scenes still missing: those of worlds whose scene was not drawn ahead
+        missing = (~self.next_scenes.ready(env_ids, keys)).nonzero(as_tuple=True)[0]
+        needed = missing.numel()
         # Next scenes to draw with them: as many full batches as the worlds waiting for one allow
-        next_keys = stream_keys(self.world_seed, self.episode)  # (B,)
-        waiting = self.next_scenes.waiting(next_keys)
-        chunk, needed = self.draw_chunk, missing.numel()
-        batches = (needed + waiting.numel()) // chunk
-        if needed:
-            batches = max(batches, -(-needed // chunk))
+        next_keys, waiting = self._waiting_next_scenes()
+        chunk = self.draw_chunk
+        batches = max((needed + waiting.numel()) // chunk, -(-needed // chunk))
         ahead = waiting[: max(0, min(waiting.numel(), batches * chunk - needed))]
-        if needed or ahead.numel():
-            drawn = self._draw_scenes(torch.cat((keys[missing], next_keys[ahead])))
-            if scenes is None:
-                scenes = [field[:needed] for field in drawn]
-            else:
-                for field, value in zip(scenes, drawn):
-                    field[missing] = value[:needed]
+        drawn = self._draw_scenes(torch.cat((keys[missing], next_keys[ahead]))) if needed or ahead.numel() else []
+        if needed == env_ids.numel():
+            scenes = [field[:needed] for field in drawn]
+        else:
+            scenes = self.next_scenes.take(env_ids)
+            for field, value in zip(scenes, drawn):
+                field[missing] = value[:needed]
+        if ahead.numel():
             self.next_scenes.store(ahead, next_keys[ahead], [field[needed:] for field in drawn])
         self._store_scenes(env_ids, scenes)
 
     def draw_next_scenes(self) -> None:
         """Draws ahead the next scene of every world that has none drawn (the first reset that draws
         ahead does this too): what a benchmark calls before it times resets that draw ahead."""
-        next_keys = stream_keys(self.world_seed, self.episode)
-        waiting = self.next_scenes.waiting(next_keys)
+        next_keys, waiting = self._waiting_next_scenes()
         if waiting.numel():
             self.next_scenes.store(waiting, next_keys[waiting], self._draw_scenes(next_keys[waiting]))
+
+    def _waiting_next_scenes(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every world's next stream key ``(B,)`` and the worlds whose next scene is not drawn yet ``(w,)``."""
+        next_keys = stream_keys(self.world_seed, self.episode)
+        return next_keys, self.next_scenes.waiting(next_keys)
 
     def _store_scenes(self, env_ids: torch.Tensor, scenes: list[torch.Tensor]) -> None:
         """Makes ``scenes`` (fields in the order of :attr:`_SCENE`, each ``(m, ...)``) the scenes of ``env_ids``."""
@@ -426,18 +427,19 @@ class World:
         collector ``(m, A)``. Computed worlds last (see :meth:`_capsule_obstacle_distance`)."""
         device = points.device
         rigid = ~flexible if self.scene.flexible else torch.ones_like(flexible)  # (m, K)
-        bunch = self.bunch_capsule(points[:, self.collector, -1]).transpose(0, 1)  # (2, m, 3)
+        bunch = self.bunch_capsule(points[:, self.collector, -1])  # (m, 2, 3)
+        top, bottom = bunch.unbind(dim=1)  # (m, 3) each
         radius = self.scene.bunch_radius
         bunch_gap, _ = capsule_obb_distance(
-            bunch[0], bunch[1], radius, centre.transpose(0, 1), rotation.transpose(0, 1), half_extents.transpose(0, 1)
+            top, bottom, radius, centre.transpose(0, 1), rotation.transpose(0, 1), half_extents.transpose(0, 1)
         )  # (K, m)
         bunch_gap = bunch_gap.T  # (m, K)
         touch = ((bunch_gap < 0) & rigid).any(dim=-1)
-        touch = touch | (capsule_fixture_gap(bunch.transpose(0, 1), radius, self.scene, self.box) < 0)
+        touch = touch | (capsule_fixture_gap(bunch, radius, self.scene, self.box) < 0)
         if self.picker is not None:
             picker = capsules[:, self.picker].transpose(0, 1)  # (L, m, 2, 3)
             picker_gap = capsule_capsule_distance(
-                bunch[0], bunch[1], radius, picker[:, :, 0], picker[:, :, 1], self.link_radii[self.picker][:, None]
+                top, bottom, radius, picker[:, :, 0], picker[:, :, 1], self.link_radii[self.picker][:, None]
             ).amin(dim=0)  # fmt: skip
             touch = touch | (picker_gap < 0)
         touch = touch & carrying
