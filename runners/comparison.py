@@ -47,6 +47,35 @@ class JointPath:
         self.previous = here.clone()
 
 
+class CollisionCauses:
+    """Counts what each episode that ended in a collision touched (an ``on_step`` callback).
+
+    A cause is an agent and a kind of :meth:`World.contact_kinds`, e.g. ``picker–obstacle``; an
+    episode counts once under every cause of its final step.
+    """
+
+    def __init__(self):
+        self.counts: dict[str, int] = {}
+
+    def __call__(self, env: VecEnv, actions, rewards, infos, finished) -> None:
+        episode = infos[env.agents[0]].get("episode")
+        if episode is None:
+            return
+        crashed = episode["done"] & episode["collided"] & ~finished  # (B,)
+        if not bool(crashed.any()):
+            return
+        for kind, touching in env.world.contact_kinds().items():
+            for a, agent in enumerate(env.agents):
+                count = int((touching[:, a] & crashed).sum())
+                if count:
+                    cause = f"{agent}–{kind}"
+                    self.counts[cause] = self.counts.get(cause, 0) + count
+
+    def shares(self, episodes: int) -> dict[str, float]:
+        """Each cause's share of all the episodes, most common first."""
+        return {cause: count / episodes for cause, count in sorted(self.counts.items(), key=lambda item: -item[1])}
+
+
 def evaluate_method(
     method: str,
     task: str,
@@ -74,11 +103,13 @@ def evaluate_method(
         and ``joint_path_rad_success`` (means over successful episodes), ``planning_ms_per_target``,
         ``decision_ms_per_target`` (all time spent choosing motions, per episode),
         ``first_move_ms`` (single-world time before the first move), ``no_path`` (RRT-Connect
-        queries that found none) and ``per_episode`` lists for comparisons on common scenes.
+        queries that found none), ``collision_causes`` (the share of episodes ending in each kind
+        of contact, see :class:`CollisionCauses`) and ``per_episode`` lists for comparisons on
+        common scenes.
     """
     check_method(method, task, policy)
     overrides = dict(overrides or {})
-    parts, joint_paths, plan_times, no_path = [], [], [], 0
+    parts, joint_paths, plan_times, no_path, causes = [], [], [], 0, CollisionCauses()
     for first in range(0, episodes, BATCH):
         count = min(BATCH, episodes - first)
         env = multipick.make_vec_env(task, num_envs=count, seed=seed + first, device=device, **overrides)
@@ -91,7 +122,7 @@ def evaluate_method(
         plan_times += [plan.seconds for plan in plans]
         no_path += sum(plan.waypoints is None for plan in plans)
         joint = JointPath(env)
-        parts.append(run_episodes(env, act, on_step=joint))
+        parts.append(run_episodes(env, act, on_step=lambda *step: (joint(*step), causes(*step))))
         joint_paths.append(joint.length.cpu())
     results = EpisodeResults.concatenate(parts)
     agents = tuple(results.stats)
@@ -112,6 +143,7 @@ def evaluate_method(
         first_move_ms=(1e3 * statistics.median(plan_times) if plan_times
                        else first_move_latency(method, task, seed, overrides, device, policy, apf)),  # fmt: skip
         no_path=no_path,
+        collision_causes=causes.shares(episodes),
         per_episode={"success": success.tolist(), "tool_path_m": tool_path.tolist(), "joint_path_rad": joint_path.tolist()},
     )
     return summary

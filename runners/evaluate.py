@@ -292,6 +292,9 @@ def format_table(result: dict) -> str:
     ]
     if "collector" in result["agents"]:
         lines[-1] += f"   bunches placed {result['bunches_placed']:.2f}"
+    if result.get("collision_causes"):
+        causes = ", ".join(f"{cause} {share:.1%}" for cause, share in result["collision_causes"].items())
+        lines.append(f"  collisions by what touched (share of episodes): {causes}")
     header = f"  {'agent':<10}{'path m':>8}" + "".join(f"{t:>10}" for t in REWARD_TERMS) + f"{'total':>10}"
     lines.append(header)
     for agent, row in result["agents"].items():

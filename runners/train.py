@@ -130,7 +130,8 @@ def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
             config.minutes = args.minutes  # a budget given now replaces the saved one
         config.run_name = resume.name
     else:
-        config = TrainConfig()
+        config = TrainConfig(task=args.task or DEFAULTS.task)
+        config = apply_task_defaults(config)
         for name, value in (
             ("task", args.task), ("envs_per_worker", args.envs_per_worker), ("seed", args.seed),
             ("device", args.device), ("policy", args.policy), ("run_name", args.run), ("log_root", args.log_root),
@@ -165,6 +166,16 @@ def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
 
     _check_device(config.device)
     return config, resume
+
+
+def apply_task_defaults(config: TrainConfig) -> TrainConfig:
+    """``config`` with its task's ``training_defaults`` set (an unknown task is left for ``make_task`` to reject)."""
+    from tasks import TASKS
+
+    task_class = TASKS.get(config.task)
+    for name, value in (task_class.training_defaults if task_class else {}).items():
+        setattr(config, name, value)
+    return config
 
 
 def restarted(config: TrainConfig, launch: dict, restart: int) -> Path | None:

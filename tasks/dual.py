@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 from multipick.env.config import TaskConfig
 from multipick.env.task import Task
+from multipick.rewards.config import RewardConfig
 from multipick.world.config import SceneConfig
 
 
@@ -35,9 +36,14 @@ class DualConfig(TaskConfig):
     """Step limit of an episode: room for three bunches cut, carried and placed."""
     scene: SceneConfig = field(default_factory=_dual_scene)
     """Scenes with three bunches per episode."""
+    rewards: RewardConfig = field(default_factory=lambda: RewardConfig(obstacle_clip=0.02))
+    """The default rewards with a smaller per-step obstacle clip: over 600 steps the default 0.1 adds up to a collision's −50."""
 
 
 class DualTask(Task):
     """Two cooperating arms: the whole task machine."""
 
     config_class = DualConfig
+    training_defaults = {"entropy_coef": 0.0, "max_std": 1.0}
+    """Bounded action noise and no entropy bonus: without them the learned std of the two
+    arms grows past 3 (actions are clipped at ±1, so a larger std costs nothing) and dual never learns."""

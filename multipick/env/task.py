@@ -46,6 +46,8 @@ class Task:
     config_class = TaskConfig
     start_holding = False
     """Whether the collector starts every episode holding the first bunch (the ``collect`` task)."""
+    training_defaults: dict = {}
+    """Training settings (fields of ``multipick.training.config.TrainConfig``) this task trains with unless told otherwise."""
 
     def __init__(self, config: TaskConfig):
         self.config = config

@@ -203,9 +203,9 @@ class VecEnv:
             self.start_distance,
             self.target_reached,
         )
-        collided, penetration = world.contacts()
-        collided = collided.any(dim=-1, keepdim=True).expand_as(collided)  # a contact ends it for every agent
-        collision = terms.collision(collided, penetration, cfg.k_obs, cfg.k_flex)
+        touching, penetration = world.contacts()  # (B, A) each
+        collided = touching.any(dim=-1, keepdim=True).expand_as(touching)  # a contact ends it for every agent
+        collision = terms.collision(collided if cfg.collision_paid_by == "team" else touching, penetration, cfg.k_obs, cfg.k_flex)
         self.target_reached = self.target_reached | within
         events = self.task.advance(world, within & ~collided)
         step_terms = torch.stack((goal, obstacle, time, collision, events.team), dim=-1)  # (B, A, T)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from multipick.configuration import check_choice, check_range
 
 OBSTACLE_REWARDS = ("directional", "apf")
+COLLISION_PAYERS = ("team", "contact")
 
 
 @dataclass
@@ -31,6 +32,8 @@ class RewardConfig:
     """Largest obstacle penalty in one step (small, so that a long detour never costs more than a collision)."""
     k_obs: float = -50.0
     """Collision reward (negative) for touching a rigid obstacle, the other arm or the ground; it must outweigh any detour, or crashing early pays."""
+    collision_paid_by: str = "team"
+    """Who pays ``k_obs`` when an arm touches: 'team' (every agent) or 'contact' (only the arm in contact); either way the episode ends for all."""
     k_flex: float = -20.0
     """Flexible-contact reward per metre of penetration (negative), flexible mode only."""
     k_t: float = -0.001
@@ -45,6 +48,7 @@ class RewardConfig:
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
         check_choice("obstacle_reward", self.obstacle_reward, OBSTACLE_REWARDS)
+        check_choice("collision_paid_by", self.collision_paid_by, COLLISION_PAYERS)
         check_range("tol", self.tol, 0.0, open_low=True)
         check_range("rho", self.rho, 0.0, open_low=True)
         check_range("eps", self.eps, 0.0, open_low=True)

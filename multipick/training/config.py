@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from multipick.configuration import check_choice, check_range
+from multipick.training.noise import ActionNoiseBound
 
 ROWS_PER_WORKER = 4096
 """Default (world, agent) rows per worker: as many samples per step whatever the number of agents."""
@@ -46,6 +47,10 @@ class TrainConfig:
     """Initial standard deviation of the Gaussian actions (actions span [-1, 1])."""
     max_std: float | None = None
     """Largest standard deviation of the Gaussian actions, None for no bound (beyond ±1 actions are clipped)."""
+    final_std: float | None = None
+    """Bound the largest standard deviation anneals to, linearly from ``max_std``; None keeps ``max_std``."""
+    std_decay_iterations: int = 250
+    """Iterations over which the bound goes from ``max_std`` to ``final_std``; it stays at ``final_std`` after."""
     learning_rate: float = 1e-3
     """Adam's initial learning rate (adapted to ``desired_kl``)."""
     learning_epochs: int = 4
@@ -98,6 +103,11 @@ class TrainConfig:
         check_range("init_std", self.init_std, 0.0, open_low=True)
         if self.max_std is not None:
             check_range("max_std", self.max_std, self.init_std)
+        if self.final_std is not None:
+            if self.max_std is None:
+                raise ValueError("final_std needs max_std: the bound anneals from max_std to final_std")
+            check_range("final_std", self.final_std, 0.0, self.max_std, open_low=True)
+        check_range("std_decay_iterations", self.std_decay_iterations, 1)
         check_range("gamma", self.gamma, 0.0, 1.0)
         check_range("lam", self.lam, 0.0, 1.0)
         if self.iterations is not None:
@@ -118,6 +128,12 @@ class TrainConfig:
     def worlds_per_worker(self, num_agents: int) -> int:
         """``envs_per_worker``, or the default for a task of ``num_agents`` agents."""
         return self.envs_per_worker if self.envs_per_worker is not None else max(1, ROWS_PER_WORKER // num_agents)
+
+    def noise_bound(self) -> ActionNoiseBound | None:
+        """The bound on the action noise at every iteration, None without ``max_std``."""
+        if self.max_std is None:
+            return None
+        return ActionNoiseBound(self.max_std, self.final_std, self.std_decay_iterations)
 
     def rsl_rl(self) -> dict:
         """The ``train_cfg`` dictionary of rsl-rl's ``OnPolicyRunner`` for this run."""

@@ -85,11 +85,11 @@ def run_training(
     validation = None
     scenes = config.validation_scenes(len(vec.agents))
     if scenes > 0 and workers.rank == 0:
-        validation = Validation(config.task, config.overrides, scenes, device)
+        validation = Validation(config.task, config.overrides, scenes, device, compile=config.compile_env)
         best = run_dir / BEST_CHECKPOINT
         if checkpoint is not None and best.is_file():  # a resumed run keeps the best it already had
             validation.best_success = read_checkpoint(best)["infos"].get("validation", {}).get("success_rate", -1.0)
-    runner = MultipickRunner(env, train_cfg, workers, str(run_dir), device, run_info, validation)
+    runner = MultipickRunner(env, train_cfg, workers, str(run_dir), device, run_info, validation, config.noise_bound())
     run_info["rsl_rl"]["obs_groups"] = runner.cfg["obs_groups"]
     if checkpoint is not None:
         runner.load_checkpoint(checkpoint)

@@ -22,6 +22,7 @@ from rsl_rl.runners import OnPolicyRunner
 from multipick.files import atomic_save
 from multipick.training.agent_rows import AgentRowsEnv
 from multipick.training.checkpoint import BEST_CHECKPOINT, read_checkpoint
+from multipick.training.noise import ActionNoiseBound
 from multipick.training.progress import Progress, StopRequest, iteration_stats
 from multipick.training.validation import Validation
 from multipick.training.workers import Workers
@@ -48,13 +49,15 @@ class MultipickRunner(OnPolicyRunner):
         device: This worker's device.
         run_info: What a checkpoint records besides the networks (configs, agents, dimensions).
         validation: Held-out scenes to play at every checkpoint (rank 0), or None.
+        noise_bound: The bound on the action noise at every iteration, or None for none.
     """
 
     def __init__(
         self, env: AgentRowsEnv, train_cfg: dict, workers: Workers, log_dir: str, device: str, run_info: dict,
-        validation: Validation | None = None,
+        validation: Validation | None = None, noise_bound: ActionNoiseBound | None = None,
     ):  # fmt: skip
         self.workers = workers
+        self.noise_bound = noise_bound
         self.run_info = run_info
         self.validation = validation
         self.validations: list[dict] = []
@@ -138,7 +141,10 @@ class MultipickRunner(OnPolicyRunner):
         env.episode_totals.pop()
         with stop:
             while last is None or self.current_learning_iteration < last:
-                # Rollout
+                # Rollout, with the action noise inside this iteration's bound
+                std_bound = None
+                if self.noise_bound is not None:
+                    std_bound = self.noise_bound.apply(alg.actor.distribution, self.current_learning_iteration)
                 tic = time.monotonic()
                 with torch.inference_mode():
                     for _ in range(cfg["num_steps_per_env"]):
@@ -153,6 +159,8 @@ class MultipickRunner(OnPolicyRunner):
 
                 # Update (gradients averaged over the workers inside rsl-rl's PPO)
                 losses = alg.update()
+                if self.noise_bound is not None:  # the checkpoint's std inside the bound it was trained under
+                    self.noise_bound.apply(alg.actor.distribution, self.current_learning_iteration)
                 learn_time = time.monotonic() - tic
                 it = self.current_learning_iteration
                 self.current_learning_iteration = it + 1
@@ -176,6 +184,8 @@ class MultipickRunner(OnPolicyRunner):
                                                   int(time.monotonic() - started))  # fmt: skip
                 record = {"iteration": self.current_learning_iteration, "seconds": time.monotonic() - started,
                           **stats, "losses": dict(losses), "learning_rate": alg.learning_rate}  # fmt: skip
+                if std_bound is not None:
+                    record["max_std"] = std_bound
                 history.append(record)
                 if progress is not None:
                     progress.update(record, last, deadline)

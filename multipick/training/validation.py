@@ -25,25 +25,35 @@ def deterministic_actions(actor, agents: tuple[str, ...], observations: dict[str
 class Validation:
     """Plays the current policy on the same ``episodes`` held-out scenes at every checkpoint.
 
+    The validation worlds are built once and reset to the same scenes every time, so that a compiled
+    step is compiled only once.
+
     Args:
         task: Task name.
         overrides: Task fields, as training uses them.
         episodes: Scenes per validation.
         device: Device of the validation worlds.
+        compile: Step the validation worlds with ``torch.compile`` (as training does by default).
     """
 
-    def __init__(self, task: str, overrides: dict, episodes: int, device: str):
+    def __init__(self, task: str, overrides: dict, episodes: int, device: str, compile: bool = False):
         self.task, self.overrides, self.episodes, self.device = task, dict(overrides), episodes, device
+        self.compile = compile
         self.best_success = -1.0
+        self._env = None
 
     @torch.inference_mode()
     def run(self, actor, agents: tuple[str, ...]) -> dict:
         """The policy's summary on the validation scenes (success, collision and timeout rates, …)."""
-        env = multipick.make_vec_env(
-            self.task, num_envs=self.episodes, seed=VALIDATION_SEED_BASE, device=self.device, **self.overrides
-        )
-        env.autoreset = False
-        results = run_episodes(env, lambda obs: deterministic_actions(actor, agents, obs))
+        if self._env is None:
+            self._env = multipick.make_vec_env(
+                self.task, num_envs=self.episodes, seed=VALIDATION_SEED_BASE, device=self.device, compile=self.compile,
+                **self.overrides,
+            )  # fmt: skip
+            self._env.autoreset = False
+        else:
+            self._env.reset(seed=VALIDATION_SEED_BASE)  # world i's first episode again, as when it was built
+        results = run_episodes(self._env, lambda obs: deterministic_actions(actor, agents, obs))
         return results.summary(agents)
 
     def improved(self, summary: dict) -> bool:

@@ -408,7 +408,12 @@ class World:
         return q, points, capsules, gap, param, bunch_gap, rigid_contact
 
     def _arm_contacts(self, capsules, gap, flexible):
-        """Whether each arm touches a rigid obstacle, the deck, the box or another arm, ``(m, A)``.
+        """Whether each arm touches a rigid obstacle, the deck, the box or another arm, ``(m, A)``."""
+        touching_rigid, touching_fixture, touching_arm = self._arm_contact_kinds(capsules, gap, flexible)
+        return touching_rigid | touching_fixture | touching_arm
+
+    def _arm_contact_kinds(self, capsules, gap, flexible):
+        """Whether each arm touches a rigid obstacle, the deck or the box, and another arm: three ``(m, A)``.
 
         The fixture and arm–arm gaps are computed worlds last (see :meth:`_capsule_obstacle_distance`).
         """
@@ -416,10 +421,24 @@ class World:
         touching_rigid = ((gap < 0) & rigid[:, None, None, :]).flatten(2).any(dim=-1)  # (m, A)
         links = capsules.permute(1, 2, 0, 3, 4)  # (A, L, m, 2, 3)
         fixture = capsule_fixture_gap(links, self.link_radii[:, :, None], self.scene, self.box).amin(dim=1)  # (A, m)
-        rigid_contact = touching_rigid | (fixture.T < 0)
+        touching_arm = torch.zeros_like(touching_rigid)
         if self.num_arms > 1:
-            rigid_contact = rigid_contact | (self._arm_gaps(links).T < 0)
-        return rigid_contact
+            touching_arm = self._arm_gaps(links).T < 0
+        return touching_rigid, fixture.T < 0, touching_arm
+
+    def contact_kinds(self) -> dict[str, torch.Tensor]:
+        """What each arm touches after the last move, by kind: ``obstacle`` (rigid), ``fixture`` (the deck
+        or the box), ``other arm`` and ``carried bunch`` (the collector's bunch touching anything), each
+        ``(B, A)`` bool; their union is the terminal contact. For explaining failures, not the step."""
+        o = self.obstacles
+        obstacle, fixture, other_arm = self._arm_contact_kinds(self.link_capsules, self.obstacle_gap, o.flexible)
+        kinds = {"obstacle": obstacle, "fixture": fixture, "other arm": other_arm}
+        if self.collector is not None:
+            _, bunch = self._bunch_contacts(
+                self.joint_points, self.link_capsules, o.centre, o.rotation, o.half_extents, o.flexible, self.carrying
+            )
+            kinds["carried bunch"] = bunch
+        return kinds
 
     def _bunch_contacts(self, points, capsules, centre, rotation, half_extents, flexible, carrying):
         """The carried bunch's obstacle distances ``(m, K)`` (``FAR`` when nothing is carried) and

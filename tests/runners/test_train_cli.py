@@ -93,3 +93,22 @@ def test_the_launcher_notices_a_signal_whatever_handler_is_installed():
         signal.set_wakeup_fd(previous_wakeup)
         os.close(read_end)
         os.close(write_end)
+
+
+def test_a_task_trains_on_its_own_defaults_unless_told_otherwise(tmp_path):
+    import argparse
+
+    from runners.train import add_arguments, build_config
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+
+    def config(*options):
+        return build_config(parser.parse_args(["--log-root", str(tmp_path), *options]))[0]
+
+    dual, pick = config("--task", "dual"), config("--task", "pick")
+    assert (dual.entropy_coef, dual.max_std, dual.final_std) == (0.0, 1.0, None)
+    assert config().max_std == dual.max_std  # dual is the default task
+    assert (pick.entropy_coef, pick.max_std, pick.final_std) == (0.005, None, None)
+    changed = config("--task", "dual", "--train", "final_std=0.5", "--train", "entropy_coef=0.001")
+    assert (changed.final_std, changed.entropy_coef, changed.max_std) == (0.5, 0.001, 1.0)

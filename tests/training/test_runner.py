@@ -141,7 +141,20 @@ def test_max_std_bounds_the_action_noise(tiny_config):
     with pytest.raises(ValueError, match="max_std"):
         tiny_config(max_std=0.5).validate()  # below init_std 1.0
     summary = run_training(tiny_config(max_std=1.0, entropy_coef=1.0, iterations=3), quiet=True)  # entropy pushes it up
+    assert [record["max_std"] for record in summary["history"]] == [1.0, 1.0, 1.0]
     distribution = Policy.load(summary["run_dir"]).actor.distribution
-    assert float(distribution.log_std_param.detach().exp().max()) > 1.0  # the learned parameter went past the bound
     distribution.update(torch.zeros(2, distribution.output_dim))
     assert float(distribution.std.max()) <= 1.0 + 1e-6  # the noise actually drawn stays inside it
+
+
+def test_annealed_bound_brings_the_noise_down(tiny_config):
+    with pytest.raises(ValueError, match="final_std needs max_std"):
+        tiny_config(final_std=0.5).validate()
+    with pytest.raises(ValueError, match="final_std"):
+        tiny_config(max_std=1.0, final_std=1.5).validate()
+    config = tiny_config(max_std=1.0, final_std=0.25, std_decay_iterations=2, entropy_coef=1.0, iterations=4)
+    summary = run_training(config, quiet=True)
+    assert [record["max_std"] for record in summary["history"]] == [1.0, 0.625, 0.25, 0.25]
+    distribution = Policy.load(checkpoints(summary["run_dir"])[-1][1]).actor.distribution  # the last, not the best
+    distribution.update(torch.zeros(2, distribution.output_dim))
+    assert float(distribution.std.max()) <= 0.25 + 1e-6

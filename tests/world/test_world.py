@@ -110,6 +110,9 @@ def test_arms_touching_each_other_is_a_rigid_contact_for_both():
     assert (gaps[0] < 0).all() and torch.allclose(gaps[1], home[1])
     collided, _ = world.contacts()
     assert collided.tolist() == [[True, True], [False, False]]
+    kinds = world.contact_kinds()
+    assert kinds["other arm"].tolist() == [[True, True], [False, False]]
+    assert not kinds["obstacle"].any() and not kinds["carried bunch"].any()
 
 
 # ---------------------------------------------------------------------- dual: bunches, cells, the carried bunch
@@ -177,3 +180,25 @@ def test_the_carried_bunch_collides_only_while_carried():
     collided, _ = world.contacts()
     assert collided.tolist() == [[False, True], [False, False]]
     assert world.bunch_gap[0, 0] < 0 and world.bunch_gap[1, 0] > 5
+    kinds = world.contact_kinds()
+    assert kinds["carried bunch"].tolist() == collided.tolist() and not kinds["obstacle"].any()
+
+
+def test_contact_kinds_name_what_each_arm_touches():
+    world = _dual(num_envs=3, num_obstacles=1, min_obstacles=1)
+    o = world.obstacles
+    o.present[:, 0], o.flexible[:, 0] = True, False
+    o.rotation[:, 0] = torch.eye(3)
+    o.half_extents[:, 0] = torch.tensor([0.02, 0.02, 0.05])
+    o.centre[:, 0] = torch.tensor([0.0, 0.0, -5.0])  # far below: world 2 touches nothing
+    o.centre[0, 0] = world.tool_point[0, 0]  # a post through the cutter
+    q = world.q.clone()
+    q[1, 1, 1], q[1, 1, 2] = -1.0, 0.0  # world 1: the collector's straightened arm reaches down through the deck
+    world.place_arms(torch.arange(3), q)
+    kinds = world.contact_kinds()
+    collided, _ = world.contacts()
+    union = torch.stack(list(kinds.values())).any(dim=0)
+    assert torch.equal(union, collided)
+    assert kinds["obstacle"].tolist() == [[True, False], [False, False], [False, False]]
+    assert kinds["fixture"][1].tolist() == [False, True] and not kinds["fixture"][[0, 2]].any()
+    assert not collided[2].any()
