@@ -144,7 +144,7 @@ def test_max_std_bounds_the_action_noise(tiny_config):
     assert [record["max_std"] for record in summary["history"]] == [1.0, 1.0, 1.0]
     distribution = Policy.load(summary["run_dir"]).actor.distribution
     distribution.update(torch.zeros(2, distribution.output_dim))
-    assert float(distribution.std.max()) <= 1.0 + 1e-6  # the noise actually drawn stays inside it
+    assert float(distribution.std.detach().max()) <= 1.0 + 1e-6  # the noise actually drawn stays inside it
 
 
 def test_annealed_bound_brings_the_noise_down(tiny_config):
@@ -157,4 +157,4 @@ def test_annealed_bound_brings_the_noise_down(tiny_config):
     assert [record["max_std"] for record in summary["history"]] == [1.0, 0.625, 0.25, 0.25]
     distribution = Policy.load(checkpoints(summary["run_dir"])[-1][1]).actor.distribution  # the last, not the best
     distribution.update(torch.zeros(2, distribution.output_dim))
-    assert float(distribution.std.max()) <= 0.25 + 1e-6
+    assert float(distribution.std.detach().max()) <= 0.25 + 1e-6
