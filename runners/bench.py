@@ -40,9 +40,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="instead: where a batched step's time goes (kinematics, distances, contacts, rewards, observations, resets)",
     )  # fmt: skip
     parser.add_argument(
-        "--iterations", type=int, default=20, help="--recording: training iterations per measurement (default: 20)"
+        "--training", action="store_true",
+        help="instead: end-to-end training agent-steps/s (collect + update) of --task, one worker and two",
+    )  # fmt: skip
+    parser.add_argument(
+        "--iterations", type=int, default=20,
+        help="--recording, --training: training iterations per measurement (default: 20)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--repeats", type=int, default=2, help="--recording, --training: measurements of each setting (default: 2)"
     )
-    parser.add_argument("--repeats", type=int, default=2, help="--recording: measurements of each setting (default: 2)")
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH")
 
 
@@ -71,13 +78,16 @@ def run(args: argparse.Namespace) -> int:
     for task in tasks:
         for count in obstacle_counts:
             multipick.make_vec_env(task, num_envs=1, device=args.device, **obstacle_fields(count))
-    if (args.recording or args.stages) and len(obstacle_counts) > 1:
-        raise ValueError("--recording and --stages take one --obstacles count")
-    args.obstacles = obstacle_counts[0] if args.recording or args.stages else obstacle_counts
-    if args.recording and args.stages:
-        raise ValueError("--recording and --stages are two different measurements; pass one")
+    modes = [name for name in ("recording", "stages", "training") if getattr(args, name)]
+    if len(modes) > 1:
+        raise ValueError(f"--{' and --'.join(modes)} are different measurements; pass one")
+    if modes and len(obstacle_counts) > 1:
+        raise ValueError(f"--{modes[0]} takes one --obstacles count")
+    args.obstacles = obstacle_counts[0] if modes else obstacle_counts
     if args.recording:
         return bench_recording(args, tasks)
+    if args.training:
+        return bench_training_table(args, tasks)
     if args.stages:
         return bench_stages(args, tasks, worlds)
     # Each configuration runs in a fresh process, as a training run would: compiled kernels and
@@ -149,6 +159,21 @@ def bench_stages(args: argparse.Namespace, tasks: list[str], worlds: list[int]) 
     if args.json:
         write_json(args.json, {"tasks": tasks, "obstacles": args.obstacles, "device": args.device, "compiled": not args.eager,
                                "rows": rows})  # fmt: skip
+    return 0
+
+
+def bench_training_table(args: argparse.Namespace, tasks: list[str]) -> int:
+    """End-to-end training throughput of every task on one and two workers (``bench_training``)."""
+    from runners.bench_training import bench_training
+
+    if args.iterations < 1 or args.repeats < 1:
+        raise ValueError(f"--iterations={args.iterations} and --repeats={args.repeats} must be >= 1")
+    if args.obstacles != 6:
+        raise ValueError(f"--training runs the tasks' own worlds; --obstacles={args.obstacles} is not taken")
+    rows = bench_training(tasks, args.iterations, args.repeats, args.device, not args.eager)
+    if args.json:
+        write_json(args.json, {"iterations": args.iterations, "repeats": args.repeats, "device": args.device,
+                               "compiled": not args.eager, "rows": rows})  # fmt: skip
     return 0
 
 

@@ -71,6 +71,8 @@ class TrainConfig:
     """Target KL of the adaptive learning-rate schedule."""
     max_grad_norm: float = 1.0
     """Gradient norm clip."""
+    mixed_precision: bool = True
+    """Run the update's network passes in bfloat16 (rsl-rl's autocast); the rollout, losses and optimiser stay float32."""
     save_interval: int = 10
     """Iterations between checkpoints (one is always written at the end)."""
     validation_episodes: int | None = None
@@ -137,7 +139,7 @@ class TrainConfig:
 
     def rsl_rl(self) -> dict:
         """The ``train_cfg`` dictionary of rsl-rl's ``OnPolicyRunner`` for this run."""
-        model = "multipick.training.models:PerRoleMLPModel" if self.policy == "per-role" else "MLPModel"
+        model = "multipick.training.models:" + ("PerRoleMLPModel" if self.policy == "per-role" else "MultipickMLPModel")
         common = {"hidden_dims": list(self.hidden_dims), "activation": self.activation, "obs_normalization": True}
         return {
             "num_steps_per_env": self.steps_per_env,
@@ -165,6 +167,7 @@ class TrainConfig:
                 "max_grad_norm": self.max_grad_norm,
                 "schedule": "adaptive",
                 "desired_kl": self.desired_kl,
+                "use_mixed_precision": self.mixed_precision,
             },
             "check_for_nan": True,
             "logger": "tensorboard",

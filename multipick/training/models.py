@@ -1,4 +1,5 @@
-"""A policy per role: rsl-rl's MLP model with one network per role, chosen by the role input."""
+"""The policy and value networks: rsl-rl's MLP model with cheaper input handling, and a variant with
+one network per role, chosen by the role input."""
 
 from __future__ import annotations
 
@@ -9,6 +10,51 @@ from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP
 from tensordict import TensorDict
 from torch import nn
+
+from multipick.training.normalization import FusedNormalization
+
+
+class MultipickMLPModel(MLPModel):
+    """rsl-rl's ``MLPModel`` that reads its input without extra copies.
+
+    A model fed by one observation group uses that tensor as it is (rsl-rl concatenates even a
+    single group, a full copy of every mini-batch), and the normaliser is ``FusedNormalization``.
+    The outputs, the state dict and the exported policies are those of ``MLPModel``.
+
+    Args:
+        obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
+            distribution_cfg: as rsl-rl's ``MLPModel``.
+    """
+
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        hidden_dims=(256, 256, 256),
+        activation: str = "elu",
+        obs_normalization: bool = False,
+        distribution_cfg: dict | None = None,
+    ) -> None:
+        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg)
+        if obs_normalization:
+            self.obs_normalizer = FusedNormalization(self.obs_dim)
+
+    def model_input(self, obs: TensorDict) -> torch.Tensor:
+        """The raw observation the model reads ``(N, obs_dim)``: its group, or its groups side by side."""
+        if len(self.obs_groups) == 1:
+            return obs[self.obs_groups[0]]
+        return torch.cat([obs[group] for group in self.obs_groups], dim=-1)
+
+    def get_latent(self, obs: TensorDict, masks=None, hidden_state=None) -> torch.Tensor:
+        """The normalised observation ``(N, obs_dim)``."""
+        return self.obs_normalizer(self.model_input(obs))
+
+    def update_normalization(self, obs: TensorDict) -> None:
+        """Learns the normaliser's statistics from a rollout's observations."""
+        if self.obs_normalization:
+            self.obs_normalizer.update(self.model_input(obs))
 
 
 class RoleNetworks(nn.Module):
@@ -37,8 +83,8 @@ class RoleNetworks(nn.Module):
         return (outputs * role.unsqueeze(-1)).sum(dim=1)
 
 
-class PerRoleMLPModel(MLPModel):
-    """rsl-rl's ``MLPModel`` with a separate network for each role (independent policies per role).
+class PerRoleMLPModel(MultipickMLPModel):
+    """``MultipickMLPModel`` with a separate network for each role (independent policies per role).
 
     The observation normaliser is shared; the role is read from the raw observation's one-hot
     ``role`` block at ``role_columns``.
@@ -72,7 +118,7 @@ class PerRoleMLPModel(MLPModel):
 
     def get_latent(self, obs: TensorDict, masks=None, hidden_state=None) -> torch.Tensor:
         """The normalised observation with the raw one-hot role appended ``(N, D + R)``."""
-        raw = torch.cat([obs[group] for group in self.obs_groups], dim=-1)
+        raw = self.model_input(obs)
         start, stop = self.role_columns
         return torch.cat((self.obs_normalizer(raw), raw[:, start:stop]), dim=-1)
 

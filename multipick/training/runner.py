@@ -183,7 +183,8 @@ class MultipickRunner(OnPolicyRunner):
                     self.logger.writer.add_scalar("Train/success_rate_vs_seconds", stats["success_rate"],
                                                   int(time.monotonic() - started))  # fmt: skip
                 record = {"iteration": self.current_learning_iteration, "seconds": time.monotonic() - started,
-                          **stats, "losses": dict(losses), "learning_rate": alg.learning_rate}  # fmt: skip
+                          **stats, "collect_seconds": collect_time, "update_seconds": learn_time,
+                          "losses": dict(losses), "learning_rate": alg.learning_rate}  # fmt: skip
                 if std_bound is not None:
                     record["max_std"] = std_bound
                 history.append(record)

@@ -19,4 +19,4 @@ def test_stages_add_up_to_the_step(task):
 
 def test_stages_and_recording_are_two_measurements(capsys):
     assert main(["bench", "--stages", "--recording"]) == 2
-    assert "two different measurements" in capsys.readouterr().err
+    assert "--recording and --stages are different measurements" in capsys.readouterr().err

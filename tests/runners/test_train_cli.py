@@ -109,6 +109,6 @@ def test_a_task_trains_on_its_own_defaults_unless_told_otherwise(tmp_path):
     dual, pick = config("--task", "dual"), config("--task", "pick")
     assert (dual.entropy_coef, dual.max_std, dual.final_std) == (0.0, 1.0, None)
     assert config().max_std == dual.max_std  # dual is the default task
-    assert (pick.entropy_coef, pick.max_std, pick.final_std) == (0.005, None, None)
+    assert (pick.entropy_coef, pick.max_std, pick.final_std, pick.std_decay_iterations) == (0.005, 1.0, 0.4, 200)
     changed = config("--task", "dual", "--train", "final_std=0.5", "--train", "entropy_coef=0.001")
     assert (changed.final_std, changed.entropy_coef, changed.max_std) == (0.5, 0.001, 1.0)

@@ -1,0 +1,84 @@
+"""End-to-end training throughput: ``multipick bench --training``.
+
+Each measurement is a real ``multipick train`` run in its own process (one rollout worker, or two
+through ``torch.distributed`` with the worlds split between them), on the task's own training
+defaults, without validation or recording. Its ``progress.json`` gives every iteration's collect
+and update time; the first ``SKIPPED_ITERATIONS`` are left out (they compile the worlds' kernels).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+import multipick
+from multipick.training.config import ROWS_PER_WORKER
+
+SKIPPED_ITERATIONS = 2
+"""Iterations at the start of a run that are not timed (kernel compilation, first scene draws)."""
+WORKER_COUNTS = (1, 2)
+"""Rollout worker counts measured, every one with the same worlds in all."""
+
+
+def measure_training_run(task: str, workers: int, iterations: int, device: str, compile: bool) -> dict:
+    """One ``multipick train`` run of ``iterations`` (besides the skipped ones) on ``workers`` workers
+    sharing the default worlds of one worker: medians per iteration and agent-steps/s."""
+    agents = len(multipick.make_vec_env(task, num_envs=1).agents)
+    worlds = max(1, ROWS_PER_WORKER // agents)
+    with tempfile.TemporaryDirectory() as root:
+        command = [
+            sys.executable, "-m", "runners.cli", "train", "--task", task, "--workers", str(workers),
+            "--envs-per-worker", str(max(1, worlds // workers)), "--iterations", str(iterations + SKIPPED_ITERATIONS),
+            "--device", device, "--log-root", root, "--run", "bench", "--record-every", "0", "--quiet",
+            "--train", "validation_episodes=0", "--train", f"save_interval={10 * (iterations + SKIPPED_ITERATIONS)}",
+        ]  # fmt: skip
+        if not compile:
+            command.append("--eager")
+        done = subprocess.run(command, capture_output=True, text=True)
+        if done.returncode != 0:
+            tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["no output"]
+            raise RuntimeError(f"multipick train --workers {workers} failed: {tail[0]}")
+        history = json.loads((Path(root) / "bench" / "progress.json").read_text())
+        config = json.loads((Path(root) / "bench" / "config.json").read_text())
+    timed = history[SKIPPED_ITERATIONS:] or history
+    collect = float(np.median([r["collect_seconds"] for r in timed]))
+    update = float(np.median([r["update_seconds"] for r in timed]))
+    env_steps = float(np.median([r["env_steps_per_second"] for r in timed]))
+    return {
+        "task": task, "workers": workers, "envs_per_worker": config["envs_per_worker"], "agents": agents,
+        "steps_per_env": config["steps_per_env"], "iterations_timed": len(timed),
+        "collect_seconds": collect, "update_seconds": update, "env_steps_per_s": env_steps,
+        "agent_steps_per_s": env_steps * agents, "update_share": update / (collect + update),
+        "mixed_precision": config["mixed_precision"],
+    }  # fmt: skip
+
+
+def bench_training(tasks: list[str], iterations: int, repeats: int, device: str, compile: bool) -> list[dict]:
+    """Every task on every worker count, ``repeats`` runs each (alternating); a row per task and
+    worker count with the median run's figures (by agent-steps/s) and every run's."""
+    runs: dict[tuple[str, int], list[dict]] = {}
+    for _ in range(repeats):
+        for task in tasks:
+            for workers in WORKER_COUNTS:
+                runs.setdefault((task, workers), []).append(measure_training_run(task, workers, iterations, device, compile))
+    rows = []
+    for (task, workers), measured in runs.items():
+        ranked = sorted(measured, key=lambda r: r["agent_steps_per_s"])
+        rows.append({**ranked[len(ranked) // 2], "runs": [r["agent_steps_per_s"] for r in measured]})
+    print(f"end-to-end training (collect + update), median of {repeats} runs of {iterations} timed iterations")
+    print(
+        f"{'task':<9}{'workers':>8}{'worlds/worker':>15}{'env-steps/s':>13}{'agent-steps/s':>15}"
+        f"{'collect s':>11}{'update s':>10}{'update share':>14}"
+    )
+    for row in rows:
+        print(
+            f"{row['task']:<9}{row['workers']:>8}{row['envs_per_worker']:>15}{row['env_steps_per_s']:>13,.0f}"
+            f"{row['agent_steps_per_s']:>15,.0f}{row['collect_seconds']:>11.2f}{row['update_seconds']:>10.2f}"
+            f"{row['update_share']:>14.0%}"
+        )
+    return rows

@@ -1,0 +1,56 @@
+"""The training networks: MultipickMLPModel against rsl-rl's MLPModel, and the per-role model."""
+
+import torch
+from rsl_rl.models import MLPModel
+from tensordict import TensorDict
+
+from multipick.training.models import MultipickMLPModel, PerRoleMLPModel
+
+GROUPS = {"actor": ["policy"], "critic": ["policy", "critic"]}
+DISTRIBUTION = {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "log"}
+
+
+def observations(rows: int, seed: int) -> TensorDict:
+    """A policy group of 6 columns (the last two a one-hot role) and a critic group of 3."""
+    g = torch.Generator().manual_seed(seed)
+    role = torch.nn.functional.one_hot(torch.arange(rows) % 2, 2).float()
+    policy = torch.cat((10.0 + 3.0 * torch.randn(rows, 4, generator=g), role), dim=-1)
+    return TensorDict({"policy": policy, "critic": torch.randn(rows, 3, generator=g)}, batch_size=[rows])
+
+
+def pair(obs_set: str, **kwargs):
+    """The same network as MultipickMLPModel and as rsl-rl's MLPModel, weights shared."""
+    obs = observations(8, 0)
+    ours = MultipickMLPModel(obs, GROUPS, obs_set, 3, hidden_dims=(16, 16), obs_normalization=True, **kwargs)
+    theirs = MLPModel(obs, GROUPS, obs_set, 3, hidden_dims=(16, 16), obs_normalization=True, **kwargs)
+    theirs.load_state_dict(ours.state_dict())
+    return ours, theirs
+
+
+def test_gives_rsl_rl_outputs_for_one_group_and_for_several():
+    for obs_set, kwargs in (("actor", {"distribution_cfg": DISTRIBUTION}), ("critic", {})):
+        ours, theirs = pair(obs_set, **kwargs)
+        for seed in (1, 2):
+            batch = observations(256, seed)
+            ours.update_normalization(batch)
+            theirs.update_normalization(batch)
+        torch.testing.assert_close(ours.state_dict(), theirs.state_dict(), rtol=1e-4, atol=1e-5)
+        batch = observations(64, 3)
+        torch.testing.assert_close(ours(batch), theirs(batch), rtol=1e-4, atol=1e-4)
+
+
+def test_single_group_input_is_read_without_a_copy():
+    ours, _ = pair("actor", distribution_cfg=DISTRIBUTION)
+    batch = observations(32, 4)
+    assert ours.model_input(batch).data_ptr() == batch["policy"].data_ptr()
+
+
+def test_per_role_model_answers_each_row_with_its_role_network():
+    obs = observations(8, 0)
+    model = PerRoleMLPModel(obs, GROUPS, "actor", 3, hidden_dims=(16,), obs_normalization=True, role_columns=(4, 6))
+    batch = observations(10, 5)
+    out = model(batch)  # (10, 3)
+    latent = model.obs_normalizer(batch["policy"])
+    for row in range(10):
+        network = model.mlp.networks[row % 2]
+        torch.testing.assert_close(out[row], network(latent[row : row + 1])[0])
