@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import types
 import typing
 from typing import Any
 
@@ -38,6 +39,12 @@ def with_overrides(config: Any, **overrides: Any) -> Any:
     return config
 
 
+def coerce_field(config_class: type, name: str, value: Any) -> Any:
+    """``value`` checked against the type of field ``name`` of the dataclass ``config_class`` (ints
+    are accepted for floats, lists for tuples); raises a one-line ``ValueError`` naming the field."""
+    return _coerce(name, value, typing.get_type_hints(config_class).get(name))
+
+
 def validate(config: Any) -> None:
     """Runs ``validate()`` on a config and on every nested config."""
     for field in dataclasses.fields(config):
@@ -70,6 +77,11 @@ def _coerce(name: str, value: Any, hint: Any) -> Any:
     if hint is None:
         return value
     origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType) and type(None) in typing.get_args(hint):
+        if value is None:
+            return None
+        rest = [arg for arg in typing.get_args(hint) if arg is not type(None)]
+        return _coerce(name, value, rest[0]) if len(rest) == 1 else value
     if hint is bool:
         if not isinstance(value, bool):
             raise ValueError(f"{name}={value!r} must be True or False")

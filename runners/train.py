@@ -16,6 +16,7 @@ import signal
 import sys
 from pathlib import Path
 
+from multipick.configuration import coerce_field
 from multipick.files import atomic_write_text
 from multipick.training.config import POLICIES, TrainConfig
 from runners.play import parse_overrides
@@ -150,7 +151,7 @@ def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
             known = {f.name for f in dataclasses.fields(TrainConfig)}
             if name not in known or name in ("overrides",):
                 raise ValueError(f"unknown training field {name!r}; known fields: {', '.join(sorted(known - {'overrides'}))}")
-            setattr(config, name, tuple(value) if name == "hidden_dims" else value)
+            setattr(config, name, coerce_field(TrainConfig, name, value))
         if config.run_name is None:
             from multipick.training.run import default_run_name
 

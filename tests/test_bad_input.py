@@ -82,6 +82,8 @@ def test_out_of_range_actions_are_clipped():
     [
         (["train", "--task", "harvest"], "unknown task 'harvest'"),
         (["train", "--set", "tol=0"], "tol=0.0 is out of range"),
+        (["train", "--train", "mixed_precision=false"], "mixed_precision='false' must be True or False"),
+        (["train", "--train", "final_std=low"], "final_std='low' must be a number"),
         (["train", "--workers", "0"], "--workers=0 must be >= 1"),
         (["evaluate", "--checkpoint", "nowhere.pt"], "checkpoint 'nowhere.pt' does not exist"),
         (["replay", "nowhere.rrd", "--summary"], "no recording at nowhere.rrd"),

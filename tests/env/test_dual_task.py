@@ -109,15 +109,18 @@ def test_arm_contact_ends_the_episode_for_both():
     assert infos["picker"]["episode"]["collided"][0] and not infos["picker"]["episode"]["success"][0]
 
 
-def test_only_the_arm_in_contact_pays_when_asked():
-    env = _env(collision_paid_by="contact", num_obstacles=1, min_obstacles=1)
+@pytest.mark.parametrize("payer", ["contact", "team", None])
+def test_the_arm_in_contact_pays_by_default_and_the_team_when_asked(payer):
+    options = {} if payer is None else {"collision_paid_by": payer}
+    env = _env(num_obstacles=1, min_obstacles=1, **options)
     o, gripper = env.world.obstacles, env.world.tool_point[0, 1]
     o.centre[0, 0] = gripper  # a rigid post through the gripper
     o.half_extents[0, 0] = torch.tensor([0.02, 0.02, 0.05])
     o.rotation[0, 0] = torch.eye(3)
     o.present[0, 0], o.flexible[0, 0] = True, False
     _, terms, _, infos, parts = _still(env)
-    assert parts["collector"]["collision"] == K_OBS and parts["picker"]["collision"] == 0.0
+    assert parts["collector"]["collision"] == K_OBS
+    assert parts["picker"]["collision"] == (K_OBS if payer == "team" else 0.0)
     assert terms["picker"][0] and terms["collector"][0]  # the episode still ends for both
     assert infos["picker"]["episode"]["collided"][0]
 
