@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-import multipick
 from multipick.training.config import ROWS_PER_WORKER
+from tasks import make_task
 
 SKIPPED_ITERATIONS = 2
 """Iterations at the start of a run that are not timed (kernel compilation, first scene draws)."""
@@ -28,7 +28,7 @@ WORKER_COUNTS = (1, 2)
 def measure_training_run(task: str, workers: int, iterations: int, device: str, compile: bool) -> dict:
     """One ``multipick train`` run of ``iterations`` (besides the skipped ones) on ``workers`` workers
     sharing the default worlds of one worker: medians per iteration and agent-steps/s."""
-    agents = len(multipick.make_vec_env(task, num_envs=1).agents)
+    agents = len(make_task(task).config.agents)
     worlds = max(1, ROWS_PER_WORKER // agents)
     with tempfile.TemporaryDirectory() as root:
         command = [

@@ -21,24 +21,12 @@ class MultipickMLPModel(MLPModel):
     single group, a full copy of every mini-batch), and the normaliser is ``FusedNormalization``.
     The outputs, the state dict and the exported policies are those of ``MLPModel``.
 
-    Args:
-        obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
-            distribution_cfg: as rsl-rl's ``MLPModel``.
+    Args: those of rsl-rl's ``MLPModel``, passed on unchanged.
     """
 
-    def __init__(
-        self,
-        obs: TensorDict,
-        obs_groups: dict[str, list[str]],
-        obs_set: str,
-        output_dim: int,
-        hidden_dims=(256, 256, 256),
-        activation: str = "elu",
-        obs_normalization: bool = False,
-        distribution_cfg: dict | None = None,
-    ) -> None:
-        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg)
-        if obs_normalization:
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        if self.obs_normalization:
             self.obs_normalizer = FusedNormalization(self.obs_dim)
 
     def model_input(self, obs: TensorDict) -> torch.Tensor:
