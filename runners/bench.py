@@ -50,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--repeats", type=int, default=2, help="--recording, --training: measurements of each setting (default: 2)"
     )
+    parser.add_argument(
+        "--train", action="append", default=[], metavar="FIELD=VALUE",
+        help="--training: a training field of the measured runs, e.g. --train learning_epochs=4 (default: the task's own)",
+    )  # fmt: skip
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH")
 
 
@@ -81,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     modes = [name for name in ("recording", "stages", "training") if getattr(args, name)]
     if len(modes) > 1:
         raise ValueError(f"--{' and --'.join(modes)} are different measurements; pass one")
+    if args.train and not args.training:
+        raise ValueError(f"--train {args.train[0]} sets a field of the runs --training measures; it needs --training")
     if modes and len(obstacle_counts) > 1:
         raise ValueError(f"--{modes[0]} takes one --obstacles count")
     args.obstacles = obstacle_counts[0] if modes else obstacle_counts
@@ -170,10 +176,10 @@ def bench_training_table(args: argparse.Namespace, tasks: list[str]) -> int:
         raise ValueError(f"--iterations={args.iterations} and --repeats={args.repeats} must be >= 1")
     if args.obstacles != 6:
         raise ValueError(f"--training runs the tasks' own worlds; --obstacles={args.obstacles} is not taken")
-    rows = bench_training(tasks, args.iterations, args.repeats, args.device, not args.eager)
+    rows = bench_training(tasks, args.iterations, args.repeats, args.device, not args.eager, args.train)
     if args.json:
         write_json(args.json, {"iterations": args.iterations, "repeats": args.repeats, "device": args.device,
-                               "compiled": not args.eager, "rows": rows})  # fmt: skip
+                               "compiled": not args.eager, "train": args.train, "rows": rows})  # fmt: skip
     return 0
 
 

@@ -2,7 +2,7 @@
 
 Each measurement is a real ``multipick train`` run in its own process (one rollout worker, or two
 through ``torch.distributed`` with the worlds split between them), on the task's own training
-defaults, without validation or recording. Its ``progress.json`` gives every iteration's collect
+defaults (or the ``--train`` fields given), without validation or recording. Its ``progress.json`` gives every iteration's collect
 and update time; the first ``SKIPPED_ITERATIONS`` are left out (they compile the worlds' kernels).
 """
 
@@ -17,17 +17,32 @@ from pathlib import Path
 import numpy as np
 
 from multipick.training.config import ROWS_PER_WORKER
+from runners.train import training_fields
 from tasks import make_task
 
 SKIPPED_ITERATIONS = 2
 """Iterations at the start of a run that are not timed (kernel compilation, first scene draws)."""
 WORKER_COUNTS = (1, 2)
 """Rollout worker counts measured, every one with the same worlds in all."""
+BENCH_FIELDS = {
+    "task", "envs_per_worker", "iterations", "minutes", "device", "compile_env", "validation_episodes",
+    "save_interval", "record_every", "log_root", "run_name",
+}  # fmt: skip
+"""Training fields the measurement sets itself, which ``--train`` may not change."""
 
 
-def measure_training_run(task: str, workers: int, iterations: int, device: str, compile: bool) -> dict:
+def measure_training_run(
+    task: str, workers: int, iterations: int, device: str, compile: bool, train: list[str] = ()
+) -> dict:
     """One ``multipick train`` run of ``iterations`` (besides the skipped ones) on ``workers`` workers
-    sharing the default worlds of one worker: medians per iteration and agent-steps/s."""
+    sharing the default worlds of one worker: medians per iteration and agent-steps/s.
+
+    ``train`` holds ``FIELD=VALUE`` training fields of the run; the fields the measurement itself
+    fixes (its budget, worlds, device and the switched-off validation and checkpoints) are refused.
+    """
+    fixed = sorted(set(training_fields(list(train))) & BENCH_FIELDS)
+    if fixed:
+        raise ValueError(f"--train {fixed[0]}=... is set by the measurement itself; allowed: the other training fields")
     agents = len(make_task(task).config.agents)
     worlds = max(1, ROWS_PER_WORKER // agents)
     with tempfile.TemporaryDirectory() as root:
@@ -35,6 +50,7 @@ def measure_training_run(task: str, workers: int, iterations: int, device: str, 
             sys.executable, "-m", "runners.cli", "train", "--task", task, "--workers", str(workers),
             "--envs-per-worker", str(max(1, worlds // workers)), "--iterations", str(iterations + SKIPPED_ITERATIONS),
             "--device", device, "--log-root", root, "--run", "bench", "--record-every", "0", "--quiet",
+            *[option for field in train for option in ("--train", field)],
             "--train", "validation_episodes=0", "--train", f"save_interval={10 * (iterations + SKIPPED_ITERATIONS)}",
         ]  # fmt: skip
         if not compile:
@@ -54,23 +70,28 @@ def measure_training_run(task: str, workers: int, iterations: int, device: str, 
         "steps_per_env": config["steps_per_env"], "iterations_timed": len(timed),
         "collect_seconds": collect, "update_seconds": update, "env_steps_per_s": env_steps,
         "agent_steps_per_s": env_steps * agents, "update_share": update / (collect + update),
-        "mixed_precision": config["mixed_precision"],
+        "mixed_precision": config["mixed_precision"], "learning_epochs": config["learning_epochs"],
+        "mini_batches": config["mini_batches"],
     }  # fmt: skip
 
 
-def bench_training(tasks: list[str], iterations: int, repeats: int, device: str, compile: bool) -> list[dict]:
+def bench_training(
+    tasks: list[str], iterations: int, repeats: int, device: str, compile: bool, train: list[str] = ()
+) -> list[dict]:
     """Every task on every worker count, ``repeats`` runs each (alternating); a row per task and
-    worker count with the median run's figures (by agent-steps/s) and every run's."""
+    worker count with the median run's figures (by agent-steps/s) and every run's. ``train``: training
+    fields of every run (``FIELD=VALUE``)."""
     runs: dict[tuple[str, int], list[dict]] = {}
     for _ in range(repeats):
         for task in tasks:
             for workers in WORKER_COUNTS:
-                runs.setdefault((task, workers), []).append(measure_training_run(task, workers, iterations, device, compile))
+                runs.setdefault((task, workers), []).append(measure_training_run(task, workers, iterations, device, compile, train))
     rows = []
     for (task, workers), measured in runs.items():
         ranked = sorted(measured, key=lambda r: r["agent_steps_per_s"])
         rows.append({**ranked[len(ranked) // 2], "runs": [r["agent_steps_per_s"] for r in measured]})
-    print(f"end-to-end training (collect + update), median of {repeats} runs of {iterations} timed iterations")
+    settings = f", --train {' '.join(train)}" if train else ""
+    print(f"end-to-end training (collect + update), median of {repeats} runs of {iterations} timed iterations{settings}")
     print(
         f"{'task':<9}{'workers':>8}{'worlds/worker':>15}{'env-steps/s':>13}{'agent-steps/s':>15}"
         f"{'collect s':>11}{'update s':>10}{'update share':>14}"

@@ -147,11 +147,8 @@ def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
             config.minutes = args.minutes
         config.overrides = parse_overrides(args.set)
         config.compile_env = not args.eager
-        for name, value in parse_overrides(args.train).items():
-            known = {f.name for f in dataclasses.fields(TrainConfig)}
-            if name not in known or name in ("overrides",):
-                raise ValueError(f"unknown training field {name!r}; known fields: {', '.join(sorted(known - {'overrides'}))}")
-            setattr(config, name, coerce_field(TrainConfig, name, value))
+        for name, value in training_fields(args.train).items():
+            setattr(config, name, value)
         if config.run_name is None:
             from multipick.training.run import default_run_name
 
@@ -167,6 +164,18 @@ def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
 
     _check_device(config.device)
     return config, resume
+
+
+def training_fields(items: list[str]) -> dict:
+    """``--train FIELD=VALUE`` strings to checked ``TrainConfig`` values; an unknown field or a value of
+    the wrong type is a ``ValueError`` naming it."""
+    known = {f.name for f in dataclasses.fields(TrainConfig)} - {"overrides"}
+    fields = {}
+    for name, value in parse_overrides(items).items():
+        if name not in known:
+            raise ValueError(f"unknown training field {name!r}; known fields: {', '.join(sorted(known))}")
+        fields[name] = coerce_field(TrainConfig, name, value)
+    return fields
 
 
 def apply_task_defaults(config: TrainConfig) -> TrainConfig:

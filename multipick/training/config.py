@@ -71,6 +71,8 @@ class TrainConfig:
     """Target KL of the adaptive learning-rate schedule."""
     max_grad_norm: float = 1.0
     """Gradient norm clip."""
+    clipped_value_loss: bool = True
+    """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
     mixed_precision: bool = True
     """Run the update's network passes in bfloat16 (rsl-rl's autocast); the rollout, losses and optimiser stay float32."""
     save_interval: int = 10
@@ -165,6 +167,7 @@ class TrainConfig:
                 "entropy_coef": self.entropy_coef,
                 "learning_rate": self.learning_rate,
                 "max_grad_norm": self.max_grad_norm,
+                "use_clipped_value_loss": self.clipped_value_loss,
                 "schedule": "adaptive",
                 "desired_kl": self.desired_kl,
                 "use_mixed_precision": self.mixed_precision,

@@ -7,7 +7,8 @@ from runners.cli import main
 
 
 def test_one_worker_run_reports_collect_update_and_agent_steps():
-    row = measure_training_run("pick", workers=1, iterations=1, device="cpu", compile=False)
+    row = measure_training_run("pick", workers=1, iterations=1, device="cpu", compile=False, train=["learning_epochs=1"])
+    assert (row["learning_epochs"], row["mini_batches"]) == (1, 4)  # the --train field reached the run
     assert row["iterations_timed"] == 1 and row["workers"] == 1 and row["agents"] == 1
     assert row["collect_seconds"] > 0 and row["update_seconds"] > 0
     assert row["agent_steps_per_s"] == row["env_steps_per_s"] > 0
@@ -20,8 +21,9 @@ def test_one_worker_run_reports_collect_update_and_agent_steps():
 def test_bench_training_table_and_json(tmp_path, capsys, monkeypatch):
     measured = []
 
-    def fake_run(task, workers, iterations, device, compile):
+    def fake_run(task, workers, iterations, device, compile, train):
         measured.append((task, workers))
+        assert train == ["learning_epochs=3"]
         rate = 1000.0 * workers + len(measured)
         return {"task": task, "workers": workers, "envs_per_worker": 8 // workers, "agents": 2, "steps_per_env": 4,
                 "iterations_timed": iterations, "collect_seconds": 0.1, "update_seconds": 0.3,
@@ -29,10 +31,12 @@ def test_bench_training_table_and_json(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setattr("runners.bench_training.measure_training_run", fake_run)
     report = tmp_path / "training.json"
-    assert main(["bench", "--training", "--task", "dual", "--repeats", "3", "--iterations", "2", "--json", str(report)]) == 0
+    command = ["bench", "--training", "--task", "dual", "--repeats", "3", "--iterations", "2", "--train", "learning_epochs=3"]
+    assert main([*command, "--json", str(report)]) == 0
     assert measured == [("dual", 1), ("dual", 2)] * 3
     rows = json.loads(report.read_text())["rows"]
     assert [(r["workers"], r["runs"]) for r in rows] == [(1, [1001, 1003, 1005]), (2, [2002, 2004, 2006])]
     assert [r["agent_steps_per_s"] for r in rows] == [1003, 2004]  # the median run of each
     out = capsys.readouterr().out
-    assert "end-to-end training" in out and "1,003" in out and "75%" in out
+    assert "end-to-end training" in out and "1,003" in out and "75%" in out and "--train learning_epochs=3" in out
+    assert json.loads(report.read_text())["train"] == ["learning_epochs=3"]
