@@ -35,14 +35,8 @@ def measure_training_run(
     task: str, workers: int, iterations: int, device: str, compile: bool, train: list[str] = ()
 ) -> dict:
     """One ``multipick train`` run of ``iterations`` (besides the skipped ones) on ``workers`` workers
-    sharing the default worlds of one worker: medians per iteration and agent-steps/s.
-
-    ``train`` holds ``FIELD=VALUE`` training fields of the run; the fields the measurement itself
-    fixes (its budget, worlds, device and the switched-off validation and checkpoints) are refused.
-    """
-    fixed = sorted(set(training_fields(list(train))) & BENCH_FIELDS)
-    if fixed:
-        raise ValueError(f"--train {fixed[0]}=... is set by the measurement itself; allowed: the other training fields")
+    sharing the default worlds of one worker: medians per iteration and agent-steps/s. ``train``:
+    ``FIELD=VALUE`` training fields of the run, checked by ``check_train_fields``."""
     agents = len(make_task(task).config.agents)
     worlds = max(1, ROWS_PER_WORKER // agents)
     with tempfile.TemporaryDirectory() as root:
@@ -75,12 +69,22 @@ def measure_training_run(
     }  # fmt: skip
 
 
+def check_train_fields(train: list[str]) -> None:
+    """Raises ``ValueError`` for a ``FIELD=VALUE`` that is no training field, has the wrong type, or is
+    one the measurement fixes itself (its budget, worlds, device and the switched-off validation and
+    checkpoints)."""
+    fixed = sorted(set(training_fields(list(train))) & BENCH_FIELDS)
+    if fixed:
+        raise ValueError(f"--train {fixed[0]}=... is set by the measurement itself; allowed: the other training fields")
+
+
 def bench_training(
     tasks: list[str], iterations: int, repeats: int, device: str, compile: bool, train: list[str] = ()
 ) -> list[dict]:
     """Every task on every worker count, ``repeats`` runs each (alternating); a row per task and
     worker count with the median run's figures (by agent-steps/s) and every run's. ``train``: training
-    fields of every run (``FIELD=VALUE``)."""
+    fields of every run (``FIELD=VALUE``), checked once before the first run."""
+    check_train_fields(train)
     runs: dict[tuple[str, int], list[dict]] = {}
     for _ in range(repeats):
         for task in tasks:
