@@ -24,6 +24,7 @@ RRD_MAGIC = b"RRF2"
 FILE_HEADER_BYTES = 12
 MESSAGE_HEADER_BYTES = 16
 END_OF_STREAM = 0
+RRD_FOOTER_MAGIC = b"RRF2FOOT"  # closes the footer a finished file may carry after its stream, then a 4-byte version
 
 
 @dataclass
@@ -46,6 +47,8 @@ class EpisodeRecord:
     """Index of the episode in the world's stream."""
     iteration: int | None
     """Training iteration it started in (None outside training)."""
+    obstacle_limit: int | None
+    """Obstacle slots solid in it under a training curriculum (None: every slot)."""
     first_step: int
     """``step`` value of its frame 0."""
     reward_terms: np.ndarray
@@ -126,25 +129,27 @@ def _read_table(path: Path):
     head = path.read_bytes()[:4]
     if head != RRD_MAGIC:
         raise ValueError(f"{path} is not a Rerun recording (.rrd files start with {RRD_MAGIC!r}, this one with {head!r})")
-    try:
-        return read(path)
-    except Exception as error:  # noqa: BLE001 - rerun reports a damaged file as a plain RuntimeError
-        complete = complete_prefix_length(path)
-        if complete is None or complete >= path.stat().st_size:
+    # A file cut inside a message is read up to its last complete one, whether or not this version
+    # of rerun would skip the incomplete message by itself (newer ones do, older ones fail)
+    complete = complete_prefix_length(path)
+    if complete is None or complete >= path.stat().st_size:
+        try:
+            return read(path)
+        except Exception as error:  # noqa: BLE001 - rerun reports a damaged file as a plain RuntimeError
             raise ValueError(f"{path} cannot be read as a Rerun recording: {error}") from None
-        with tempfile.TemporaryDirectory() as folder:
-            prefix = Path(folder) / path.name
-            prefix.write_bytes(path.read_bytes()[:complete])
-            try:
-                table = read(prefix)
-            except Exception as again:  # noqa: BLE001
-                raise ValueError(f"{path} is damaged and its first {complete} bytes cannot be read either: {again}") from None
-        warnings.warn(
-            f"{path} ends inside a message (an interrupted run?): read its first {complete} of "
-            f"{path.stat().st_size} bytes, up to the last complete message",
-            stacklevel=2,
-        )
-        return table
+    with tempfile.TemporaryDirectory() as folder:
+        prefix = Path(folder) / path.name
+        prefix.write_bytes(path.read_bytes()[:complete])
+        try:
+            table = read(prefix)
+        except Exception as again:  # noqa: BLE001
+            raise ValueError(f"{path} is damaged and its first {complete} bytes cannot be read either: {again}") from None
+    warnings.warn(
+        f"{path} ends inside a message (an interrupted run?): read its first {complete} of "
+        f"{path.stat().st_size} bytes, up to the last complete message",
+        stacklevel=2,
+    )
+    return table
 
 
 def complete_prefix_length(path: str | Path) -> int | None:
@@ -160,6 +165,9 @@ def complete_prefix_length(path: str | Path) -> int | None:
             break
         position = end
         if kind == END_OF_STREAM:
+            # Newer rerun versions end a finished file with a footer after the end of the stream
+            if data[position:].endswith(RRD_FOOTER_MAGIC, 0, len(data) - position - 4):
+                return len(data)
             break
     return position
 
@@ -208,11 +216,13 @@ def _episode(path: Path, table, columns: list[str], root: str, number: int, row,
     if "outcome" not in result:
         raise IncompleteEpisode("no outcome at its last step")
     iteration = row.get(f"{root}/episode:iteration")
+    limit = row.get(f"{root}/episode:obstacle_limit")
     return EpisodeRecord(
         file=path, root=root, number=number, source=source, world=int(_value(row[f"{root}/episode:world"])),
         world_seed=int(_value(row[f"{root}/episode:world_seed"])),
         stream_episode=int(_value(row[f"{root}/episode:stream_episode"])),
         iteration=None if iteration is None or _missing(iteration) else int(_value(iteration)),
+        obstacle_limit=None if limit is None or _missing(limit) else int(_value(limit)),
         first_step=first, reward_terms=terms, actions=np.stack(actions, axis=1), result=result,
     )  # fmt: skip
 
