@@ -202,6 +202,7 @@ class VecEnv:
             self.best_distance,
             self.start_distance,
             self.target_reached,
+            world.solid,
         )
         touching, penetration = world.contacts()  # (B, A) each
         collided = touching.any(dim=-1, keepdim=True).expand_as(touching)  # a contact ends it for every agent

@@ -30,6 +30,8 @@ class RecordedEpisode:
     """Value of the ``step`` counter of the source at frame 0 (a training worker counts its env steps)."""
     iteration: int | None
     """Training iteration in which the episode started (None outside training)."""
+    obstacle_limit: int | None
+    """Obstacle slots solid in the episode under a training curriculum (None: every slot)."""
     joint_points: np.ndarray
     """``(T + 1, A, n + 1, 3)`` every joint origin and the tool point."""
     link_capsules: np.ndarray
@@ -180,6 +182,7 @@ class EpisodeRecorder:
             "stream_episode": int(w.episode[world]) - 1,
             "first_step": self.steps_before + self.steps_seen - 1,
             "iteration": self.iteration(),
+            "obstacle_limit": limit if (limit := int(w.episode_obstacle_limit[world])) < w.scene.num_obstacles else None,
             "stem_point": w.stem_point[world].cpu().numpy(),
             "hold_point": w.hold_point[world].cpu().numpy(),
             "cell_point": w.cell_point[w.bunch_cell[world]].cpu().numpy() if w.collector is not None else np.zeros((N, 3), np.float32),

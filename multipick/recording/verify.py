@@ -51,13 +51,15 @@ def verify_episodes(
     for episode in episodes:
         source = episode.source
         compiled = bool(source.get("compiled", False)) if compile is None else compile
-        key = (source["task"], json.dumps(source.get("overrides", {}), sort_keys=True), compiled)
+        key = (source["task"], json.dumps(source.get("overrides", {}), sort_keys=True), compiled, episode.obstacle_limit)
         groups.setdefault(key, []).append(episode)
     mismatches = []
-    for (task, overrides, compiled), members in groups.items():
+    for (task, overrides, compiled, obstacle_limit), members in groups.items():
         for start in range(0, len(members), batch):
             chunk = members[start : start + batch]
             env = make_env(task, len(chunk), compiled, **json.loads(overrides))
+            if obstacle_limit is not None:  # the solid slots the training curriculum gave it
+                env.world.limit_obstacles(obstacle_limit)
             mismatches.extend(_replay(env, chunk, atol))
     return mismatches
 

@@ -110,6 +110,8 @@ class RecordingWriter:
         self.stream.set_time(EPISODE, sequence=number)
         meta = {"world": episode.world, "world_seed": episode.world_seed, "stream_episode": episode.stream_episode,
                 "steps": T}  # fmt: skip
+        if episode.obstacle_limit is not None:
+            meta["obstacle_limit"] = episode.obstacle_limit
         if episode.iteration is not None:
             meta["iteration"] = episode.iteration
             self.stream.set_time(ITERATION, sequence=episode.iteration)

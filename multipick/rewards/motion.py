@@ -26,6 +26,7 @@ def motion_terms(
     best_distance: torch.Tensor,
     start_distance: torch.Tensor,
     target_reached: torch.Tensor,
+    solid: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Guidance, obstacle and time terms of a move.
 
@@ -44,6 +45,7 @@ def motion_terms(
         best_distance: ``D_min`` before the move, ``(B, A)``.
         start_distance: ``D_s0``, ``(B, A)``.
         target_reached: Whether ``k2`` was already paid for the current target, ``(B, A)`` bool.
+        solid: The obstacles that repel, ``(B, K)`` bool (None: all; see ``World.limit_obstacles``).
 
     Returns:
         ``(goal, obstacle, time, new_best_distance, within)``, each ``(B, A)``; ``within`` is ``D_t ≤ tol``.
@@ -64,9 +66,10 @@ def motion_terms(
             config.rho,
             config.eps,
             config.obstacle_clip,
+            solid,
         )
     else:
-        obstacle = terms.obstacle_apf(obstacle_gap_after, config.k_r, config.rho, config.eps, config.obstacle_clip)
+        obstacle = terms.obstacle_apf(obstacle_gap_after, config.k_r, config.rho, config.eps, config.obstacle_clip, solid)
     time = terms.time_penalty(start_distance, config.k_t)
     return goal, obstacle, time, new_best, within
 

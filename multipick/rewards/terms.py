@@ -55,6 +55,7 @@ def obstacle_directional(
     rho: float,
     eps: float,
     clip: float,
+    solid: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The paper's directional repulsion: only a move that could hit an obstacle is penalised.
 
@@ -74,6 +75,7 @@ def obstacle_directional(
         obstacle_centre: ``(B, K, 3)``.
         obstacle_support: Obstacle half-widths along the world axes, ``(B, K, 3)``.
         k_r, rho, eps, clip: Weight, influence range, smallest gap and per-step clip.
+        solid: The obstacles that repel, ``(B, K)`` bool (None: all; a curriculum makes some harmless).
 
     Returns:
         ``(B, A)`` penalty (≤ 0).
@@ -85,22 +87,29 @@ def obstacle_directional(
     overlap = gap <= 0  # (B, A, L, K, 3)
     corridor = (overlap.sum(dim=-1, keepdim=True) - overlap.to(torch.int64)) == 2
     active = moving_toward & corridor & (gap <= rho)
+    if solid is not None:
+        active = active & solid[:, None, None, :, None]
     penalty = torch.where(active, 1.0 / gap.clamp_min(eps), torch.zeros_like(gap)).sum(dim=(-1, -2, -3))
     return -(k_r * penalty).clamp_max(clip)
 
 
-def obstacle_apf(distance: torch.Tensor, k_r: float, rho: float, eps: float, clip: float) -> torch.Tensor:
+def obstacle_apf(
+    distance: torch.Tensor, k_r: float, rho: float, eps: float, clip: float, solid: torch.Tensor | None = None
+) -> torch.Tensor:
     """Classic potential-field repulsion, whatever the direction of motion (the ablation baseline).
 
     ``R = −k_r Σ_i Σ_j [d_ij ≤ rho] (1/d_ij − 1/rho)`` with ``d_ij`` clamped to ``eps``, clipped at ``−clip``.
 
     Args:
         distance: Capsule–obstacle distances after the step, ``(B, A, L, K)``.
+        solid: The obstacles that repel, ``(B, K)`` bool (None: all).
 
     Returns:
         ``(B, A)`` penalty (≤ 0).
     """
     inside = distance <= rho
+    if solid is not None:
+        inside = inside & solid[:, None, None, :]
     field = torch.where(inside, 1.0 / distance.clamp_min(eps) - 1.0 / rho, torch.zeros_like(distance))
     return -(k_r * field.sum(dim=(-1, -2))).clamp_max(clip)
 

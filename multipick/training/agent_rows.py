@@ -53,6 +53,14 @@ class AgentRowsEnv(RslVecEnv):
     def episode_length_buf(self, value: torch.Tensor) -> None:
         raise ValueError("episode lengths are the worlds' own step counters; random initial lengths are not supported")
 
+    def limit_obstacles(self, limit: int, restart: bool = False) -> None:
+        """Only the first ``limit`` obstacle slots are solid in the episodes that start from now on (a
+        curriculum); with ``restart`` every world starts a new episode now, under the limit."""
+        self.env.world.limit_obstacles(limit)
+        if restart:
+            self.env.reset()
+            self._observations = self._collect_observations(self.env.observations())
+
     def get_observations(self) -> TensorDict:
         """The current observation groups."""
         return self._observations

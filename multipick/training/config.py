@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from multipick.configuration import check_choice, check_range
+from multipick.training.curriculum import ObstacleCurriculum
 from multipick.training.noise import ActionNoiseBound
 
 ROWS_PER_WORKER = 4096
@@ -71,6 +72,10 @@ class TrainConfig:
     """Target KL of the adaptive learning-rate schedule."""
     max_grad_norm: float = 1.0
     """Gradient norm clip."""
+    curriculum_obstacles: int | None = None
+    """Obstacle slots solid at first in training episodes (touching the others is no collision), one more each time the training success rate reaches ``curriculum_success`` (validation is fully solid); None: every obstacle solid from the start."""
+    curriculum_success: float = 0.5
+    """Training success rate at which the obstacle curriculum adds a slot."""
     clipped_value_loss: bool = True
     """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
     mixed_precision: bool = True
@@ -113,6 +118,9 @@ class TrainConfig:
             check_range("final_std", self.final_std, 0.0, self.max_std, open_low=True)
         check_range("std_decay_iterations", self.std_decay_iterations, 1)
         check_range("gamma", self.gamma, 0.0, 1.0)
+        if self.curriculum_obstacles is not None:
+            check_range("curriculum_obstacles", self.curriculum_obstacles, 0)
+        check_range("curriculum_success", self.curriculum_success, 0.0, 1.0, open_low=True)
         check_range("lam", self.lam, 0.0, 1.0)
         if self.iterations is not None:
             check_range("iterations", self.iterations, 1)
@@ -138,6 +146,15 @@ class TrainConfig:
         if self.max_std is None:
             return None
         return ActionNoiseBound(self.max_std, self.final_std, self.std_decay_iterations)
+
+    def obstacle_curriculum(self, num_obstacles: int, max_steps: int) -> ObstacleCurriculum | None:
+        """The obstacle curriculum of a task with ``num_obstacles`` slots and ``max_steps``-step episodes,
+        None without ``curriculum_obstacles``."""
+        if self.curriculum_obstacles is None:
+            return None
+        return ObstacleCurriculum.for_episodes(
+            num_obstacles, self.curriculum_obstacles, self.curriculum_success, max_steps, self.steps_per_env
+        )
 
     def rsl_rl(self) -> dict:
         """The ``train_cfg`` dictionary of rsl-rl's ``OnPolicyRunner`` for this run."""

@@ -95,6 +95,8 @@ class Progress:
         rewards = " ".join(f"{agent} {value:+.2f}" for agent, value in stats["reward"].items())
         total = "" if last is None else f"/{last}"
         placed = f" placed {stats['bunches_placed']:.2f}" if "collector" in stats["reward"] else ""
+        if "obstacle_limit" in stats:
+            placed += f" obstacles<={stats['obstacle_limit']}"
         line = (
             f"it {iteration}{total} {_clock(elapsed)} | success {stats['success_rate']:6.1%} "
             f"collision {stats['collision_rate']:6.1%}{placed} | reward {rewards} | "

@@ -67,6 +67,7 @@ def run_training(
         compile=config.compile_env, **config.overrides,
     )  # fmt: skip
     env = AgentRowsEnv(vec)
+    curriculum = config.obstacle_curriculum(vec.world.scene.num_obstacles, vec.config.max_steps)
     train_cfg = config.rsl_rl()
     if config.policy == "per-role":
         start, stop = dict((name, (a, b)) for name, a, b in vec.observer.agent_layout())["role"]
@@ -89,7 +90,9 @@ def run_training(
         best = run_dir / BEST_CHECKPOINT
         if checkpoint is not None and best.is_file():  # a resumed run keeps the best it already had
             validation.best_success = read_checkpoint(best)["infos"].get("validation", {}).get("success_rate", -1.0)
-    runner = MultipickRunner(env, train_cfg, workers, str(run_dir), device, run_info, validation, config.noise_bound())
+    runner = MultipickRunner(
+        env, train_cfg, workers, str(run_dir), device, run_info, validation, config.noise_bound(), curriculum
+    )
     run_info["rsl_rl"]["obs_groups"] = runner.cfg["obs_groups"]
     if checkpoint is not None:
         runner.load_checkpoint(checkpoint)

@@ -22,6 +22,7 @@ from rsl_rl.runners import OnPolicyRunner
 from multipick.files import atomic_save
 from multipick.training.agent_rows import AgentRowsEnv
 from multipick.training.checkpoint import BEST_CHECKPOINT, read_checkpoint
+from multipick.training.curriculum import ObstacleCurriculum
 from multipick.training.noise import ActionNoiseBound
 from multipick.training.progress import Progress, StopRequest, iteration_stats
 from multipick.training.validation import Validation
@@ -50,14 +51,17 @@ class MultipickRunner(OnPolicyRunner):
         run_info: What a checkpoint records besides the networks (configs, agents, dimensions).
         validation: Held-out scenes to play at every checkpoint (rank 0), or None.
         noise_bound: The bound on the action noise at every iteration, or None for none.
+        curriculum: The obstacle curriculum of the training episodes, or None for full scenes throughout.
     """
 
     def __init__(
         self, env: AgentRowsEnv, train_cfg: dict, workers: Workers, log_dir: str, device: str, run_info: dict,
         validation: Validation | None = None, noise_bound: ActionNoiseBound | None = None,
+        curriculum: ObstacleCurriculum | None = None,
     ):  # fmt: skip
         self.workers = workers
         self.noise_bound = noise_bound
+        self.curriculum = curriculum
         self.run_info = run_info
         self.validation = validation
         self.validations: list[dict] = []
@@ -93,6 +97,8 @@ class MultipickRunner(OnPolicyRunner):
         payload = self.alg.save()
         payload["iter"] = self.current_learning_iteration
         payload["infos"] = {**self.run_info, **(infos or {})}
+        if self.curriculum is not None:
+            payload["infos"]["curriculum"] = self.curriculum.state()
         atomic_save(payload, path)
 
     def load_checkpoint(self, path: str | Path) -> int:
@@ -100,6 +106,8 @@ class MultipickRunner(OnPolicyRunner):
         payload = read_checkpoint(path, map_location=self.device)
         self.alg.load(payload, None, strict=True)
         self.current_learning_iteration = int(payload["iter"])
+        if self.curriculum is not None and "curriculum" in payload["infos"]:
+            self.curriculum.restore(payload["infos"]["curriculum"])
         return self.current_learning_iteration
 
     def parameters_identical(self) -> bool:
@@ -130,6 +138,8 @@ class MultipickRunner(OnPolicyRunner):
         deadline = None if minutes is None else started + 60.0 * minutes
         first = self.current_learning_iteration
         last = None if iterations is None else first + iterations
+        if self.curriculum is not None:  # every world restarts under the curriculum's obstacle limit
+            env.limit_obstacles(self.curriculum.limit, restart=not self.curriculum.done)
         obs = env.get_observations().to(self.device)
         alg.train_mode()
         if self.is_distributed:
@@ -187,6 +197,12 @@ class MultipickRunner(OnPolicyRunner):
                           "losses": dict(losses), "learning_rate": alg.learning_rate}  # fmt: skip
                 if std_bound is not None:
                     record["max_std"] = std_bound
+                if self.curriculum is not None:  # the limit new episodes had in this iteration
+                    record["obstacle_limit"] = self.curriculum.limit
+                    if self.curriculum.update(stats["success_rate"]):
+                        env.limit_obstacles(self.curriculum.limit)
+                    if self.logger.writer is not None:
+                        self.logger.writer.add_scalar("Curriculum/obstacle_limit", record["obstacle_limit"], it)
                 history.append(record)
                 if progress is not None:
                     progress.update(record, last, deadline)

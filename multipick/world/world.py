@@ -6,6 +6,7 @@ import math
 
 import torch
 
+from multipick.configuration import check_range
 from multipick.geometry.distance import (
     capsule_capsule_distance,
     capsule_obb_distance,
@@ -151,6 +152,9 @@ class World:
         )
         self.obstacle_support = torch.zeros(B, K, 3, device=dev)  # half-widths along world axes
         self.next_scenes = NextScenes(B, dev)  # scenes drawn ahead (see reset_idx)
+        self.obstacle_limit = K  # obstacle slots that are solid in a new episode (a training curriculum lowers it)
+        self.episode_obstacle_limit = torch.full((B,), K, dtype=torch.int64, device=dev)  # (B,) the limit each episode started with
+        self.solid = torch.ones(B, K, dtype=torch.bool, device=dev)  # repels and a touch ends the episode (else harmless)
 
         # Contact geometry of the current configuration
         self.obstacle_gap = torch.full((B, A, L, K), FAR, device=dev)  # capsule–obstacle distance
@@ -227,10 +231,28 @@ class World:
         for name, value in zip(self._SCENE, scenes):
             owner = self.obstacles if name in self._OBSTACLE else self
             getattr(owner, name)[env_ids] = value
-        o = self.obstacles
+        o, limit = self.obstacles, self.obstacle_limit
         self.obstacle_support[env_ids] = obb_support_half_widths(o.rotation[env_ids], o.half_extents[env_ids])
         self.episode_start_q[env_ids] = self.q[env_ids]
         self.carrying[env_ids] = self.start_holding
+        self.episode_obstacle_limit[env_ids] = limit
+        self.solid[env_ids] = torch.arange(self.scene.num_obstacles, device=self.device) < limit
+
+    def limit_obstacles(self, limit: int) -> None:
+        """Makes only the first ``limit`` obstacle slots solid in every episode that starts from now on
+        (a training curriculum); episodes under way keep theirs. The obstacles of the other slots are
+        there and seen as usual, but they neither repel (no obstacle penalty) nor collide. The scenes are the
+        same whatever the limit, and ``limit = num_obstacles`` (the default) makes every obstacle solid.
+
+        Raises:
+            ValueError: for a limit outside [0, num_obstacles].
+        """
+        check_range("obstacle limit", limit, 0, self.scene.num_obstacles)
+        self.obstacle_limit = int(limit)
+
+    def _soft(self, flexible: torch.Tensor, solid: torch.Tensor) -> torch.Tensor:
+        """Obstacles whose touch is not a collision, ``(m, K)``: flexible ones (in flexible mode) and those not solid."""
+        return (flexible if self.scene.flexible else torch.zeros_like(flexible)) | ~solid
 
     # What :meth:`_configured` returns, by attribute name
     _GEOMETRY = ("q", "joint_points", "link_capsules", "obstacle_gap", "closest_param", "bunch_gap", "rigid_contact")
@@ -242,7 +264,8 @@ class World:
         """Puts the arms of the given worlds in configuration ``q`` ``(m, A, n)`` and updates their contacts."""
         o = self.obstacles
         geometry = self._configured(
-            q.to(self.device), o.centre[env_ids], o.rotation[env_ids], o.half_extents[env_ids], o.flexible[env_ids],
+            q.to(self.device), o.centre[env_ids], o.rotation[env_ids], o.half_extents[env_ids],
+            self._soft(o.flexible[env_ids], self.solid[env_ids]),
             self.carrying[env_ids],
         )  # fmt: skip
         for name, value in zip(self._GEOMETRY, geometry):
@@ -344,7 +367,8 @@ class World:
         )  # fmt: skip
         o = obstacles
         carrying = torch.full((m,), self.start_holding, device=self.device)
-        geometry = self._configured(start_q, o.centre, o.rotation, o.half_extents, o.flexible & o.present, carrying)
+        soft = self._soft(o.flexible & o.present, torch.ones_like(o.present))
+        geometry = self._configured(start_q, o.centre, o.rotation, o.half_extents, soft, carrying)
         return o.centre, o.rotation, o.half_extents, o.flexible, o.present, *geometry
 
     def _cell_poses(self) -> torch.Tensor:
@@ -378,11 +402,12 @@ class World:
         """
         o = self.obstacles
         q = torch.maximum(torch.minimum(self.q + actions.clamp(-1.0, 1.0) * self.action_step, self.joint_upper), self.joint_lower)
-        geometry = self._configured(q, o.centre, o.rotation, o.half_extents, o.flexible, self.carrying, self._kernels)
+        soft = self._soft(o.flexible, self.solid)
+        geometry = self._configured(q, o.centre, o.rotation, o.half_extents, soft, self.carrying, self._kernels)
         for name, value in zip(self._GEOMETRY, geometry):
             setattr(self, name, value)
 
-    def _configured(self, q, centre, rotation, half_extents, flexible, carrying, kernels=None):
+    def _configured(self, q, centre, rotation, half_extents, soft, carrying, kernels=None):
         """Joint points, capsules, obstacle distances, closest parameters, carried-bunch distances and
         terminal contacts of configuration ``q`` ``(m, A, n)``, in the order of :attr:`_GEOMETRY`.
 
@@ -391,6 +416,7 @@ class World:
         picker) is a contact of the collector.
 
         Args:
+            soft: Obstacles whose touch is no terminal contact, ``(m, K)`` (see :meth:`_soft`).
             kernels: The (compiled) kinematics, distance, arm-contact and bunch-contact functions for
                 the whole batch; the plain methods when None (any number of worlds).
         """
@@ -399,26 +425,25 @@ class World:
         )
         points, capsules = kinematics(q)
         gap, param = distance(capsules, centre, rotation, half_extents)
-        rigid_contact = arm_contacts(capsules, gap, flexible)
+        rigid_contact = arm_contacts(capsules, gap, soft)
         if self.collector is not None:
-            bunch_gap, bunch_contact = bunch_contacts(points, capsules, centre, rotation, half_extents, flexible, carrying)
+            bunch_gap, bunch_contact = bunch_contacts(points, capsules, centre, rotation, half_extents, soft, carrying)
             rigid_contact = rigid_contact | bunch_contact
         else:
             bunch_gap = torch.full(centre.shape[:2], FAR, device=q.device)
         return q, points, capsules, gap, param, bunch_gap, rigid_contact
 
-    def _arm_contacts(self, capsules, gap, flexible):
+    def _arm_contacts(self, capsules, gap, soft):
         """Whether each arm touches a rigid obstacle, the deck, the box or another arm, ``(m, A)``."""
-        touching_rigid, touching_fixture, touching_arm = self._arm_contact_kinds(capsules, gap, flexible)
+        touching_rigid, touching_fixture, touching_arm = self._arm_contact_kinds(capsules, gap, soft)
         return touching_rigid | touching_fixture | touching_arm
 
-    def _arm_contact_kinds(self, capsules, gap, flexible):
+    def _arm_contact_kinds(self, capsules, gap, soft):
         """Whether each arm touches a rigid obstacle, the deck or the box, and another arm: three ``(m, A)``.
 
         The fixture and arm–arm gaps are computed worlds last (see :meth:`_capsule_obstacle_distance`).
         """
-        rigid = ~flexible if self.scene.flexible else torch.ones_like(flexible)  # (m, K)
-        touching_rigid = ((gap < 0) & rigid[:, None, None, :]).flatten(2).any(dim=-1)  # (m, A)
+        touching_rigid = ((gap < 0) & ~soft[:, None, None, :]).flatten(2).any(dim=-1)  # (m, A)
         links = capsules.permute(1, 2, 0, 3, 4)  # (A, L, m, 2, 3)
         fixture = capsule_fixture_gap(links, self.link_radii[:, :, None], self.scene, self.box).amin(dim=1)  # (A, m)
         touching_arm = torch.zeros_like(touching_rigid)
@@ -431,21 +456,21 @@ class World:
         or the box), ``other arm`` and ``carried bunch`` (the collector's bunch touching anything), each
         ``(B, A)`` bool; their union is the terminal contact. For explaining failures, not the step."""
         o = self.obstacles
-        obstacle, fixture, other_arm = self._arm_contact_kinds(self.link_capsules, self.obstacle_gap, o.flexible)
+        soft = self._soft(o.flexible, self.solid)
+        obstacle, fixture, other_arm = self._arm_contact_kinds(self.link_capsules, self.obstacle_gap, soft)
         kinds = {"obstacle": obstacle, "fixture": fixture, "other arm": other_arm}
         if self.collector is not None:
             _, bunch = self._bunch_contacts(
-                self.joint_points, self.link_capsules, o.centre, o.rotation, o.half_extents, o.flexible, self.carrying
+                self.joint_points, self.link_capsules, o.centre, o.rotation, o.half_extents, soft, self.carrying
             )
             kinds["carried bunch"] = bunch
         return kinds
 
-    def _bunch_contacts(self, points, capsules, centre, rotation, half_extents, flexible, carrying):
+    def _bunch_contacts(self, points, capsules, centre, rotation, half_extents, soft, carrying):
         """The carried bunch's obstacle distances ``(m, K)`` (``FAR`` when nothing is carried) and
         whether it touches a rigid obstacle, the deck, the box or the picker, as a contact of the
         collector ``(m, A)``. Computed worlds last (see :meth:`_capsule_obstacle_distance`)."""
         device = points.device
-        rigid = ~flexible if self.scene.flexible else torch.ones_like(flexible)  # (m, K)
         bunch = self.bunch_capsule(points[:, self.collector, -1])  # (m, 2, 3)
         top, bottom = bunch.unbind(dim=1)  # (m, 3) each
         radius = self.scene.bunch_radius
@@ -453,7 +478,7 @@ class World:
             top, bottom, radius, centre.transpose(0, 1), rotation.transpose(0, 1), half_extents.transpose(0, 1)
         )  # (K, m)
         bunch_gap = bunch_gap.T  # (m, K)
-        touch = ((bunch_gap < 0) & rigid).any(dim=-1)
+        touch = ((bunch_gap < 0) & ~soft).any(dim=-1)
         touch = touch | (capsule_fixture_gap(bunch, radius, self.scene, self.box) < 0)
         if self.picker is not None:
             picker = capsules[:, self.picker].transpose(0, 1)  # (L, m, 2, 3)
@@ -511,7 +536,7 @@ class World:
         """
         penetration = torch.zeros(self.num_worlds, self.num_arms, device=self.device)
         if self.scene.flexible:
-            flexible = self.obstacles.flexible
+            flexible = self.obstacles.flexible & self.solid  # (B, K) flexible obstacles that push back
             pushed = (self.obstacle_gap < 0) & flexible[:, None, None, :]
             if bool(pushed.any()):
                 penetration = self._flexible_penetration(pushed)

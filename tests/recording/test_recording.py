@@ -112,6 +112,24 @@ def test_verify_passes_on_a_real_recording_and_names_the_first_tampered_step(tmp
     assert verify_episodes(episodes, make_env)
 
 
+def test_an_episode_recorded_under_an_obstacle_limit_re_simulates_under_it(tmp_path):
+    path = tmp_path / "limited.rrd"
+    env = multipick.make_vec_env("dual", num_envs=8, seed=4, max_steps=80)
+    env.world.limit_obstacles(0)  # as a training curriculum does
+    env.reset()
+    env.autoreset = False
+    recording = EpisodeFile(path, {"kind": "play", "task": "dual", "overrides": {"max_steps": 80}})
+    recording.watch(env)
+    run_episodes(env, random_actor(env, 5))
+    recording.close()
+    episodes = read_episodes([path])
+    assert [episode.obstacle_limit for episode in episodes] == [0] * 8
+    assert verify_episodes(episodes, make_env) == []
+    for episode in episodes:  # re-simulated with every obstacle solid, they differ
+        episode.obstacle_limit = None
+    assert verify_episodes(episodes, make_env)
+
+
 def test_a_world_resets_to_any_episode_of_its_stream():
     env = multipick.make_vec_env("dual", num_envs=3, seed=50)
     first = env.world.stem_point.clone()

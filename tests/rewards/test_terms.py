@@ -94,3 +94,12 @@ def test_collision_pays_k_obs_and_flexible_contact_is_proportional():
 
 def test_time_penalty_scales_with_the_start_distance():
     assert terms.time_penalty(_t(0.2, 0.4), k_t=-0.001).tolist()[0] == pytest.approx([-0.005, -0.0025])
+
+
+def test_an_obstacle_that_is_not_solid_repels_under_neither_term():
+    geometry = _link_and_box([0.05, 0.0, 0.1], [0.0, 0.0, 0.002])
+    assert terms.obstacle_directional(**geometry, k_r=0.01, rho=0.1, eps=0.005, clip=10.0, solid=torch.tensor([[True]])) < 0
+    assert terms.obstacle_directional(**geometry, k_r=0.01, rho=0.1, eps=0.005, clip=10.0, solid=torch.tensor([[False]])) == 0
+    near = torch.full((1, 1, 1, 1), 0.06)
+    assert terms.obstacle_apf(near, k_r=0.01, rho=0.1, eps=0.005, clip=10.0, solid=torch.tensor([[True]])) < 0
+    assert terms.obstacle_apf(near, k_r=0.01, rho=0.1, eps=0.005, clip=10.0, solid=torch.tensor([[False]])) == 0

@@ -158,3 +158,38 @@ def test_annealed_bound_brings_the_noise_down(tiny_config):
     distribution = Policy.load(checkpoints(summary["run_dir"])[-1][1]).actor.distribution  # the last, not the best
     distribution.update(torch.zeros(2, distribution.output_dim))
     assert float(distribution.std.detach().max()) <= 0.25 + 1e-6
+
+
+def test_obstacle_curriculum_starts_empty_rises_with_success_and_resumes(tiny_config, monkeypatch):
+    import multipick.training.runner as runner_module
+
+    def always_succeeding(*args, **kwargs):  # every episode a success: the limit rises at every hold
+        return {**iteration_stats(*args, **kwargs), "success_rate": 1.0}
+
+    iteration_stats = runner_module.iteration_stats
+    monkeypatch.setattr(runner_module, "iteration_stats", always_succeeding)
+    seen = []
+
+    class LimitWatcher:  # what the training worlds hold after each iteration
+        def __init__(self, vec):
+            self.vec = vec
+
+        def on_iteration(self, record):
+            world = self.vec.world
+            seen.append((world.obstacle_limit, int(world.episode_obstacle_limit.max()), int(world.solid.sum(1).max())))
+
+        def close(self):
+            pass
+
+    watch = lambda config, vec, rank, run_dir, first: LimitWatcher(vec)  # noqa: E731
+    config = tiny_config(iterations=3, curriculum_obstacles=0, curriculum_success=0.5, overrides={"max_steps": 8})
+    summary = run_training(config, quiet=True, observer_factory=watch)
+    assert [record["obstacle_limit"] for record in summary["history"]] == [0, 1, 2]  # an 8-step episode holds 1 iteration
+    assert [(limit, started) for limit, started, _ in seen] == [(1, 0), (2, 1), (3, 2)]  # episodes start under the last
+    assert [solid for _, _, solid in seen] == [0, 1, 2]  # no solid obstacle at first, one slot more each time
+    assert read_checkpoint(summary["checkpoint"])["infos"]["curriculum"] == {"limit": 3, "since": 0}
+    resumed = run_training(tiny_config(iterations=2, curriculum_obstacles=0, curriculum_success=0.5, overrides={"max_steps": 8}),
+                           resume=summary["run_dir"], quiet=True)  # fmt: skip
+    assert [record["obstacle_limit"] for record in resumed["history"]] == [3, 4]
+    with pytest.raises(ValueError, match="curriculum_obstacles=9 is out of range"):
+        run_training(tiny_config(curriculum_obstacles=9, run_name="too-many"), quiet=True)

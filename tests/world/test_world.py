@@ -202,3 +202,37 @@ def test_contact_kinds_name_what_each_arm_touches():
     assert kinds["obstacle"].tolist() == [[True, False], [False, False], [False, False]]
     assert kinds["fixture"][1].tolist() == [False, True] and not kinds["fixture"][[0, 2]].any()
     assert not collided[2].any()
+
+
+@pytest.mark.parametrize("draw_ahead", [False, True])
+def test_an_obstacle_limit_makes_the_later_slots_of_new_episodes_harmless(draw_ahead):
+    limited, full = _world(num_envs=32, seed=5), _world(num_envs=32, seed=5)
+    limited.limit_obstacles(2)
+    assert limited.solid.all()  # episodes under way keep every obstacle solid
+    ids = torch.arange(32)
+    limited.reset_idx(ids, draw_ahead=draw_ahead)
+    full.reset_idx(ids, draw_ahead=draw_ahead)
+    for name in ("centre", "rotation", "half_extents", "present"):  # the same obstacles, seen the same
+        assert torch.equal(getattr(limited.obstacles, name), getattr(full.obstacles, name))
+    assert torch.equal(limited.obstacle_gap, full.obstacle_gap)
+    assert limited.solid[:, :2].all() and not limited.solid[:, 2:].any()
+    assert torch.equal(limited.episode_obstacle_limit, torch.full((32,), 2))
+
+    # A post through the tool: a collision in a solid slot, nothing in a harmless one
+    for world in (limited, full):
+        o = world.obstacles
+        o.centre[:2, 0], o.centre[:2, 3] = world.tool_point[:2, 0], world.tool_point[:2, 0]
+        o.present[:2, 0], o.present[:2, 3] = True, True
+        o.centre[0, 3] = o.centre[1, 0] = torch.tensor([0.0, 0.0, -100.0])  # world 0: slot 0; world 1: slot 3
+        world.place_arms(torch.arange(2), world.q[:2].clone())
+    assert limited.contacts()[0][:2, 0].tolist() == [True, False]
+    assert full.contacts()[0][:2, 0].tolist() == [True, True]
+    assert limited.contact_kinds()["obstacle"][:2, 0].tolist() == [True, False]
+    limited.move(torch.zeros(32, 1, 4))
+    assert limited.contacts()[0][:2, 0].tolist() == [True, False]  # a step's contacts agree
+
+    limited.limit_obstacles(6)
+    limited.reset_idx(ids, draw_ahead=draw_ahead)
+    assert limited.solid.all() and torch.equal(limited.episode_obstacle_limit, torch.full((32,), 6))
+    with pytest.raises(ValueError, match="obstacle limit=7 is out of range"):
+        limited.limit_obstacles(7)
