@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import inspect
 import io
 import json
 import logging
@@ -42,7 +43,9 @@ def export_policy(policy: Policy, out_dir: str | Path) -> dict[str, Path]:
         scripted.save(str(temporary))
         temporary.replace(paths["torchscript"])
 
-        onnx_model = actor.as_onnx(verbose=False).cpu().eval()
+        # rsl-rl's models took a ``verbose`` flag here up to 5.5.1, and take none from 5.5.2 on
+        takes_verbose = "verbose" in inspect.signature(actor.as_onnx).parameters
+        onnx_model = (actor.as_onnx(verbose=False) if takes_verbose else actor.as_onnx()).cpu().eval()
         temporary = paths["onnx"].with_suffix(".onnx.tmp")
         _export_onnx(onnx_model, temporary)
         temporary.replace(paths["onnx"])

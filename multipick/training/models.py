@@ -114,7 +114,7 @@ class PerRoleMLPModel(MultipickMLPModel):
         """A TorchScript-friendly deterministic copy (raw observation in, actions out)."""
         return ExportedRolePolicy(self)
 
-    def as_onnx(self, verbose: bool) -> nn.Module:
+    def as_onnx(self, verbose: bool = False) -> nn.Module:
         """An ONNX-export-friendly deterministic copy (raw observation in, actions out)."""
         return ExportedRolePolicy(self)
 
