@@ -182,7 +182,7 @@ class EpisodeRecorder:
             "stream_episode": int(w.episode[world]) - 1,
             "first_step": self.steps_before + self.steps_seen - 1,
             "iteration": self.iteration(),
-            "obstacle_limit": limit if (limit := int(w.episode_obstacle_limit[world])) < w.scene.num_obstacles else None,
+            "obstacle_limit": None if w.solid is None or bool(w.solid[world].all()) else int(w.solid[world].sum()),
             "stem_point": w.stem_point[world].cpu().numpy(),
             "hold_point": w.hold_point[world].cpu().numpy(),
             "cell_point": w.cell_point[w.bunch_cell[world]].cpu().numpy() if w.collector is not None else np.zeros((N, 3), np.float32),

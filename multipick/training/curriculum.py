@@ -21,6 +21,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from multipick.configuration import check_range
+
 
 @dataclass
 class ObstacleCurriculum:
@@ -44,10 +46,8 @@ class ObstacleCurriculum:
         Raises:
             ValueError: for a start outside [0, full] or a success rate outside (0, 1].
         """
-        if not 0 <= start <= full:
-            raise ValueError(f"curriculum_obstacles={start!r} is out of range; allowed: >= 0 and <= {full} (the task's num_obstacles)")
-        if not 0.0 < success <= 1.0:
-            raise ValueError(f"curriculum_success={success!r} is out of range; allowed: > 0 and <= 1")
+        check_range("curriculum_obstacles", start, 0, full)  # at most the task's num_obstacles
+        check_range("curriculum_success", success, 0.0, 1.0, open_low=True)
         return cls(full=full, limit=start, success=success, hold=math.ceil(max_steps / steps_per_iteration))
 
     @property

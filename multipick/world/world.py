@@ -153,8 +153,7 @@ class World:
         self.obstacle_support = torch.zeros(B, K, 3, device=dev)  # half-widths along world axes
         self.next_scenes = NextScenes(B, dev)  # scenes drawn ahead (see reset_idx)
         self.obstacle_limit = K  # obstacle slots that are solid in a new episode (a training curriculum lowers it)
-        self.episode_obstacle_limit = torch.full((B,), K, dtype=torch.int64, device=dev)  # (B,) the limit each episode started with
-        self.solid = torch.ones(B, K, dtype=torch.bool, device=dev)  # repels and a touch ends the episode (else harmless)
+        self.solid: torch.Tensor | None = None  # (B, K) slots that repel and collide; None: all (no episode limited)
 
         # Contact geometry of the current configuration
         self.obstacle_gap = torch.full((B, A, L, K), FAR, device=dev)  # capsule–obstacle distance
@@ -235,8 +234,10 @@ class World:
         self.obstacle_support[env_ids] = obb_support_half_widths(o.rotation[env_ids], o.half_extents[env_ids])
         self.episode_start_q[env_ids] = self.q[env_ids]
         self.carrying[env_ids] = self.start_holding
-        self.episode_obstacle_limit[env_ids] = limit
-        self.solid[env_ids] = torch.arange(self.scene.num_obstacles, device=self.device) < limit
+        if limit < self.scene.num_obstacles or self.solid is not None:
+            if self.solid is None:
+                self.solid = torch.ones_like(o.present)
+            self.solid[env_ids] = torch.arange(self.scene.num_obstacles, device=self.device) < limit
 
     def limit_obstacles(self, limit: int) -> None:
         """Makes only the first ``limit`` obstacle slots solid in every episode that starts from now on
@@ -250,9 +251,11 @@ class World:
         check_range("obstacle limit", limit, 0, self.scene.num_obstacles)
         self.obstacle_limit = int(limit)
 
-    def _soft(self, flexible: torch.Tensor, solid: torch.Tensor) -> torch.Tensor:
-        """Obstacles whose touch is not a collision, ``(m, K)``: flexible ones (in flexible mode) and those not solid."""
-        return (flexible if self.scene.flexible else torch.zeros_like(flexible)) | ~solid
+    def _soft(self, flexible: torch.Tensor, solid: torch.Tensor | None) -> torch.Tensor:
+        """Obstacles whose touch is not a collision, ``(m, K)``: flexible ones (in flexible mode) and those
+        not solid (``solid`` None: every obstacle is)."""
+        soft = flexible if self.scene.flexible else torch.zeros_like(flexible)
+        return soft if solid is None else soft | ~solid
 
     # What :meth:`_configured` returns, by attribute name
     _GEOMETRY = ("q", "joint_points", "link_capsules", "obstacle_gap", "closest_param", "bunch_gap", "rigid_contact")
@@ -265,7 +268,7 @@ class World:
         o = self.obstacles
         geometry = self._configured(
             q.to(self.device), o.centre[env_ids], o.rotation[env_ids], o.half_extents[env_ids],
-            self._soft(o.flexible[env_ids], self.solid[env_ids]),
+            self._soft(o.flexible[env_ids], None if self.solid is None else self.solid[env_ids]),
             self.carrying[env_ids],
         )  # fmt: skip
         for name, value in zip(self._GEOMETRY, geometry):
@@ -367,7 +370,7 @@ class World:
         )  # fmt: skip
         o = obstacles
         carrying = torch.full((m,), self.start_holding, device=self.device)
-        soft = self._soft(o.flexible & o.present, torch.ones_like(o.present))
+        soft = self._soft(o.flexible & o.present, None)
         geometry = self._configured(start_q, o.centre, o.rotation, o.half_extents, soft, carrying)
         return o.centre, o.rotation, o.half_extents, o.flexible, o.present, *geometry
 
@@ -536,7 +539,9 @@ class World:
         """
         penetration = torch.zeros(self.num_worlds, self.num_arms, device=self.device)
         if self.scene.flexible:
-            flexible = self.obstacles.flexible & self.solid  # (B, K) flexible obstacles that push back
+            flexible = self.obstacles.flexible  # (B, K) flexible obstacles that push back
+            if self.solid is not None:
+                flexible = flexible & self.solid
             pushed = (self.obstacle_gap < 0) & flexible[:, None, None, :]
             if bool(pushed.any()):
                 penetration = self._flexible_penetration(pushed)

@@ -176,7 +176,8 @@ def test_obstacle_curriculum_starts_empty_rises_with_success_and_resumes(tiny_co
 
         def on_iteration(self, record):
             world = self.vec.world
-            seen.append((world.obstacle_limit, int(world.episode_obstacle_limit.max()), int(world.solid.sum(1).max())))
+            solid = 0 if world.solid is None else int(world.solid.sum(1).max())  # None: nothing limited yet
+            seen.append((world.obstacle_limit, solid, solid))
 
         def close(self):
             pass

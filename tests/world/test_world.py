@@ -208,7 +208,7 @@ def test_contact_kinds_name_what_each_arm_touches():
 def test_an_obstacle_limit_makes_the_later_slots_of_new_episodes_harmless(draw_ahead):
     limited, full = _world(num_envs=32, seed=5), _world(num_envs=32, seed=5)
     limited.limit_obstacles(2)
-    assert limited.solid.all()  # episodes under way keep every obstacle solid
+    assert limited.solid is None  # episodes under way keep every obstacle solid
     ids = torch.arange(32)
     limited.reset_idx(ids, draw_ahead=draw_ahead)
     full.reset_idx(ids, draw_ahead=draw_ahead)
@@ -216,7 +216,7 @@ def test_an_obstacle_limit_makes_the_later_slots_of_new_episodes_harmless(draw_a
         assert torch.equal(getattr(limited.obstacles, name), getattr(full.obstacles, name))
     assert torch.equal(limited.obstacle_gap, full.obstacle_gap)
     assert limited.solid[:, :2].all() and not limited.solid[:, 2:].any()
-    assert torch.equal(limited.episode_obstacle_limit, torch.full((32,), 2))
+    assert torch.equal(limited.solid.sum(dim=1), torch.full((32,), 2))
 
     # A post through the tool: a collision in a solid slot, nothing in a harmless one
     for world in (limited, full):
@@ -233,6 +233,6 @@ def test_an_obstacle_limit_makes_the_later_slots_of_new_episodes_harmless(draw_a
 
     limited.limit_obstacles(6)
     limited.reset_idx(ids, draw_ahead=draw_ahead)
-    assert limited.solid.all() and torch.equal(limited.episode_obstacle_limit, torch.full((32,), 6))
+    assert limited.solid.all() and torch.equal(limited.solid.sum(dim=1), torch.full((32,), 6))
     with pytest.raises(ValueError, match="obstacle limit=7 is out of range"):
         limited.limit_obstacles(7)
