@@ -65,6 +65,9 @@ class RecordedEpisode:
     """``(K', 3)`` their half extents."""
     obstacle_flexible: np.ndarray
     """``(K',)`` bool: leaf or shoot (True), rigid (False)."""
+    obstacle_solid: np.ndarray | None = None
+    """``(K',)`` bool: the obstacle repels and collides (False: harmless, under a training curriculum);
+    None: every obstacle does."""
     outcome: dict = field(default_factory=dict)
     """The environment's episode statistics: ``success``, ``collided``, ``steps``, ``bunches_cut``,
     ``bunches_placed``, and per agent ``path_length`` and its summed terms."""
@@ -190,6 +193,7 @@ class EpisodeRecorder:
             "obstacle_rotation": w.obstacles.rotation[world][present].cpu().numpy(),
             "obstacle_half_extents": w.obstacles.half_extents[world][present].cpu().numpy(),
             "obstacle_flexible": w.obstacles.flexible[world][present].cpu().numpy(),
+            "obstacle_solid": None if w.solid is None or bool(w.solid[world][present].all()) else w.solid[world][present].cpu().numpy(),
             "frame0": frame0,
             "frames": [],
         }

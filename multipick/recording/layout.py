@@ -13,7 +13,8 @@ entity                              what                                        
 ``R/scene/deck``, ``R/scene/box``   the platform's deck and the grid collection box      static
 ``R/scene/cells``                   the box's cells (placement points), labelled         static
 ``R/scene/obstacles``               ``Boxes3D`` with rotations, brown rigid, green       per episode
-                                    flexible
+                                    flexible, pale grey harmless (not yet solid under
+                                    a training curriculum)
 ``R/scene/stems``, ``…/holds``      stem cutting points and hold points                  per episode
 ``R/scene/bunches``                 the bunches, coloured hanging / carried / placed     per step
 ``R/arms/<agent>/links``            the arm's chain through its joint origins            per step
@@ -45,6 +46,7 @@ STEP, EPISODE, ITERATION = "step", "episode", "iteration"
 # Colours (RGB)
 RIGID_COLOUR = (125, 88, 60)  # canes, wires, posts
 FLEXIBLE_COLOUR = (80, 170, 80)  # leaves, shoots
+HARMLESS_COLOUR = (160, 160, 160, 90)  # RGBA: an obstacle a training curriculum has not made solid yet
 DECK_COLOUR = (150, 150, 150)
 BOX_COLOUR = (190, 160, 110)
 BUNCH_COLOURS = {"hanging": (120, 50, 150), "carried": (200, 80, 230), "placed": (80, 40, 100)}
@@ -67,6 +69,20 @@ def world_root(rank: int | None, world: int | None) -> str:
 def run_prefix(rank: int | None) -> str:
     """Where a source's ``run`` entity lives: ``/worker-<rank>`` in training, ``""`` otherwise."""
     return "" if rank is None else f"/worker-{rank}"
+
+
+def obstacle_styles(flexible, solid) -> tuple[list[tuple[int, ...]], list[str]]:
+    """Colour and label of each obstacle of an episode: rigid, flexible, or harmless where ``solid``
+    (``(K',)`` bool, or None: every obstacle solid) says a training curriculum made it so."""
+    colours, labels = [], []
+    for k, is_flexible in enumerate(flexible):
+        if solid is not None and not solid[k]:
+            colours.append(HARMLESS_COLOUR)
+            labels.append("harmless")
+        else:
+            colours.append(FLEXIBLE_COLOUR if is_flexible else RIGID_COLOUR)
+            labels.append("flexible" if is_flexible else "rigid")
+    return colours, labels
 
 
 def agent_colour(agent: str) -> tuple[int, int, int]:

@@ -18,13 +18,12 @@ from multipick.recording.layout import (
     BUNCH_COLOURS,
     DECK_COLOUR,
     EPISODE,
-    FLEXIBLE_COLOUR,
     ITERATION,
-    RIGID_COLOUR,
     STEP,
     WORLD_SPACING,
     agent_colour,
     default_blueprint,
+    obstacle_styles,
     run_prefix,
 )
 from multipick.world.scene import box_bounds
@@ -116,14 +115,13 @@ class RecordingWriter:
             meta["iteration"] = episode.iteration
             self.stream.set_time(ITERATION, sequence=episode.iteration)
         self.stream.log(f"{root}/episode", rr.AnyValues(**meta))
-        flexible = episode.obstacle_flexible
+        colours, labels = obstacle_styles(episode.obstacle_flexible, episode.obstacle_solid)
         self.stream.log(
             f"{root}/scene/obstacles",
             rr.Boxes3D(
                 centers=episode.obstacle_centre, half_sizes=episode.obstacle_half_extents,
                 quaternions=_quaternions_xyzw(episode.obstacle_rotation),
-                colors=[FLEXIBLE_COLOUR if f else RIGID_COLOUR for f in flexible], fill_mode="solid",
-                labels=["flexible" if f else "rigid" for f in flexible], show_labels=False,
+                colors=colours, fill_mode="solid", labels=labels, show_labels=False,
             ),
         )  # fmt: skip
         self.stream.log(f"{root}/scene/stems", rr.Points3D(episode.stem_point, radii=0.008, colors=(40, 160, 40)))

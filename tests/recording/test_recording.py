@@ -13,6 +13,7 @@ from multipick.env.episodes import run_episodes
 from multipick.env.vec_env import REWARD_TERMS
 from multipick.recording.episode_file import EpisodeFile
 from multipick.recording.episodes import EpisodeRecorder
+from multipick.recording.layout import HARMLESS_COLOUR, RIGID_COLOUR, obstacle_styles
 from multipick.recording.reader import (
     complete_prefix_length,
     read_episodes,
@@ -128,6 +129,29 @@ def test_an_episode_recorded_under_an_obstacle_limit_re_simulates_under_it(tmp_p
     for episode in episodes:  # re-simulated with every obstacle solid, they differ
         episode.obstacle_limit = None
     assert verify_episodes(episodes, make_env)
+
+
+@pytest.mark.parametrize("limit", [None, 1])
+def test_the_harmless_obstacles_of_a_curriculum_episode_are_drawn_apart(limit):
+    env = multipick.make_vec_env("dual", num_envs=4, seed=4, max_steps=20)
+    if limit is not None:
+        env.world.limit_obstacles(limit)
+    env.reset()
+    env.autoreset = False
+    episodes = []
+    EpisodeRecorder(env, episodes.append).arm(range(4))
+    run_episodes(env, random_actor(env, 3))
+    assert len(episodes) == 4
+    for episode in episodes:
+        slots = env.world.obstacles.present[episode.world].nonzero().flatten()  # the slots of the obstacles present
+        solid = (slots < (limit if limit is not None else 6)).numpy()
+        if limit is None:
+            assert episode.obstacle_solid is None
+        else:
+            assert np.array_equal(episode.obstacle_solid, solid) and not solid.all()
+        colours, labels = obstacle_styles(episode.obstacle_flexible, episode.obstacle_solid)
+        assert labels == ["rigid" if s else "harmless" for s in solid]
+        assert colours == [RIGID_COLOUR if s else HARMLESS_COLOUR for s in solid]
 
 
 def test_a_world_resets_to_any_episode_of_its_stream():
