@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from multipick.configuration import check_range
 from multipick.env.observations import ObservationBuilder
 from multipick.env.task import Task
 from multipick.rewards import terms
@@ -72,6 +73,8 @@ class VecEnv:
         self.episode_terms = torch.zeros(B, A, len(REWARD_TERMS), device=dev)
         self.path_length = torch.zeros(B, A, device=dev)
         self.step_observers: list = []
+        self.replay_failed = 0  # times a world plays a scene it failed again (see replay_failed_scenes)
+        self.scene_replays = torch.zeros(B, dtype=torch.int64, device=dev)  # (B,) times the current scene came again
         self.task.reset_idx(self.world, torch.arange(B, device=dev))
         self.targets = self._task_targets(self.world)  # (B, A, 3) each agent's current target
         self._restart_targets(torch.ones(B, A, dtype=torch.bool, device=dev))
@@ -123,13 +126,35 @@ class VecEnv:
         self._reset_idx(ids)
         return self.observations(), self._infos(None, None)
 
-    def _reset_idx(self, env_ids: torch.Tensor, draw_ahead: bool = False) -> None:
-        """New scenes and fresh episode bookkeeping for the given worlds (``draw_ahead``: see
-        :meth:`World.reset_idx`; the resets inside ``step`` draw ahead)."""
+    def _reset_idx(self, env_ids: torch.Tensor, draw_ahead: bool = False, again: torch.Tensor | None = None) -> None:
+        """New scenes and fresh episode bookkeeping for the given worlds (``draw_ahead`` and ``again``:
+        see :meth:`World.reset_idx`; the resets inside ``step`` draw ahead)."""
         if env_ids.numel() == 0:
             return
-        self.world.reset_idx(env_ids, draw_ahead=draw_ahead)
+        self.world.reset_idx(env_ids, draw_ahead=draw_ahead, again=again)
         self._restart_episodes(env_ids)
+
+    def replay_failed_scenes(self, times: int) -> None:
+        """From now on a world whose episode fails (a collision, a failed task or a time-out) plays the
+        same scene again, up to ``times`` times in a row, before it draws a new one: in training the
+        scenes the policy fails come back more often. 0 (the default) draws a new scene every episode.
+
+        Raises:
+            ValueError: for a negative ``times``.
+        """
+        check_range("replay_failed", times, 0)
+        self.replay_failed = int(times)
+        self.scene_replays.zero_()
+
+    def _replays(self, env_ids: torch.Tensor, success: torch.Tensor) -> torch.Tensor | None:
+        """Which of the worlds ``env_ids`` ``(m,)`` ending now play their scene again, ``(m,)`` bool
+        (None when failed scenes are not replayed); ``success`` ``(m,)`` is how their episode ended."""
+        if not self.replay_failed:
+            return None
+        replays = self.scene_replays[env_ids]
+        again = ~success & (replays < self.replay_failed)
+        self.scene_replays[env_ids] = torch.where(again, replays + 1, torch.zeros_like(replays))
+        return again
 
     def shift_platform(self, env_ids: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
         """Drives the platform of the given worlds by ``offset`` ``(m, 3)`` (m) and restarts their episodes
@@ -228,7 +253,8 @@ class VecEnv:
         for observer in self.step_observers:
             observer(self, action, targets, step_terms, episode)
         if self.autoreset and episode is not None:
-            self._reset_idx(done.nonzero(as_tuple=True)[0], draw_ahead=True)
+            ended = done.nonzero(as_tuple=True)[0]
+            self._reset_idx(ended, draw_ahead=True, again=self._replays(ended, success[ended]))
 
         observations = self.observations()
         rewards = {agent: reward[:, i] for i, agent in enumerate(self.agents)}

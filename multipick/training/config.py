@@ -76,6 +76,8 @@ class TrainConfig:
     """Obstacle slots solid at first in training episodes (touching the others is no collision), one more each time the training success rate reaches ``curriculum_success`` (validation is fully solid); None: every obstacle solid from the start."""
     curriculum_success: float = 0.5
     """Training success rate at which the obstacle curriculum adds a slot."""
+    replay_failed: int = 0
+    """Times a training world plays a scene it failed (collision, failure, time-out) again, in a row, before it draws a new one: hard scenes come back more often; 0: a new scene every episode."""
     clipped_value_loss: bool = True
     """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
     mixed_precision: bool = True
@@ -106,6 +108,7 @@ class TrainConfig:
         check_range("save_interval", self.save_interval, 1)
         if self.validation_episodes is not None:
             check_range("validation_episodes", self.validation_episodes, 0)
+        check_range("replay_failed", self.replay_failed, 0)
         check_range("record_every", self.record_every, 0)
         check_range("record_worlds", self.record_worlds, 1)
         check_range("learning_rate", self.learning_rate, 0.0, open_low=True)

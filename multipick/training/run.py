@@ -66,6 +66,7 @@ def run_training(
         config.task, num_envs=config.envs_per_worker, device=device, seed=world_seed(config, workers.rank),
         compile=config.compile_env, **config.overrides,
     )  # fmt: skip
+    vec.replay_failed_scenes(config.replay_failed)
     env = AgentRowsEnv(vec)
     curriculum = config.obstacle_curriculum(vec.world.scene.num_obstacles, vec.config.max_steps)
     train_cfg = config.rsl_rl()

@@ -176,7 +176,7 @@ class World:
         self.world_seed[env_ids] = seeds.to(self.device, torch.int64)
         self.episode[env_ids] = 0 if episodes is None else episodes.to(self.device, torch.int64)
 
-    def reset_idx(self, env_ids: torch.Tensor, draw_ahead: bool = False) -> None:
+    def reset_idx(self, env_ids: torch.Tensor, draw_ahead: bool = False, again: torch.Tensor | None = None) -> None:
         """Draws new scenes for the given worlds and puts their arms in the episode's start pose.
 
         Args:
@@ -185,11 +185,16 @@ class World:
                 top those up in full batches: the same scenes, drawn at less cost per world when a
                 few worlds reset at a time, as in training. Worlds whose scene is not drawn ahead
                 are drawn in the same batch.
+            again: ``(m,)`` bool: these worlds play their last episode's scene again (their stream
+                does not advance); None: every world draws its next scene.
         """
         if env_ids.numel() == 0:
             return
-        keys = stream_keys(self.world_seed[env_ids], self.episode[env_ids])
-        self.episode[env_ids] += 1
+        episode = self.episode[env_ids]  # (m,) the stream episode each world draws
+        if again is not None:
+            episode = (episode - again.to(episode.dtype)).clamp_min(0)
+        keys = stream_keys(self.world_seed[env_ids], episode)
+        self.episode[env_ids] = episode + 1
         if not draw_ahead:
             self._store_scenes(env_ids, self._draw_scenes(keys))
             return

@@ -176,3 +176,27 @@ def test_partial_reset_touches_only_the_finished_worlds(task):
     assert world.episode[2] == before["episode"][2] + 1 and env.steps[2] == 0
     assert torch.equal(world.q[2], world.episode_start_q[2])
     assert not torch.equal(world.stem_point[2], before["stem"][2])
+
+
+def test_a_failed_scene_comes_back_up_to_replay_failed_times_in_a_row():
+    env = multipick.make_vec_env("pick", num_envs=16, seed=3, max_steps=30)
+    env.replay_failed_scenes(2)
+    generator = torch.Generator().manual_seed(0)
+    replays = torch.zeros(16, dtype=torch.long)  # the times each world's scene has come again so far
+    played_again = new_after_two = 0
+    for _ in range(150):
+        stem, stream_episode = env.world.stem_point.clone(), env.world.episode.clone()
+        _, _, _, _, infos = env.step({a: torch.rand(16, env.action_dim, generator=generator) * 2 - 1 for a in env.agents})
+        episode = infos["picker"].get("episode")
+        if episode is None:
+            continue
+        for w in episode["done"].nonzero().flatten().tolist():
+            again = not bool(episode["success"][w]) and replays[w] < 2
+            assert bool(env.world.episode[w] == stream_episode[w]) == again  # the stream waits
+            assert torch.equal(env.world.stem_point[w], stem[w]) == again  # the same scene
+            new_after_two += int(not again and replays[w] == 2)
+            played_again += int(again)
+            replays[w] = replays[w] + 1 if again else 0
+    assert played_again > 20 and new_after_two > 5
+    with pytest.raises(ValueError, match="replay_failed=-1 is out of range"):
+        env.replay_failed_scenes(-1)

@@ -110,6 +110,7 @@ def test_a_task_trains_on_its_own_defaults_unless_told_otherwise(tmp_path):
     assert (dual.entropy_coef, dual.max_std, dual.final_std, dual.learning_epochs) == (0.0, 1.0, None, 2)
     assert config().max_std == dual.max_std  # dual is the default task
     assert (pick.entropy_coef, pick.max_std, pick.final_std, pick.std_decay_iterations) == (0.005, 1.0, 0.4, 200)
+    assert (pick.replay_failed, dual.replay_failed) == (3, 0)
     assert pick.learning_epochs == 4  # the project-wide default
     changed = config("--task", "dual", "--train", "final_std=0.5", "--train", "entropy_coef=0.001", "--train", "learning_epochs=3")
     assert (changed.final_std, changed.entropy_coef, changed.max_std, changed.learning_epochs) == (0.5, 0.001, 1.0, 3)

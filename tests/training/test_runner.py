@@ -194,3 +194,27 @@ def test_obstacle_curriculum_starts_empty_rises_with_success_and_resumes(tiny_co
     assert [record["obstacle_limit"] for record in resumed["history"]] == [3, 4]
     with pytest.raises(ValueError, match="curriculum_obstacles=9 is out of range"):
         run_training(tiny_config(curriculum_obstacles=9, run_name="too-many"), quiet=True)
+
+
+def test_a_run_replays_the_scenes_its_worlds_fail(tiny_config):
+    streams = {}
+
+    class StreamWatcher:  # where every world's stream of scenes stands, before training and after it
+        def __init__(self, vec):
+            self.vec = vec
+            streams["before"] = vec.world.episode.clone()
+
+        def on_iteration(self, record):
+            streams["after"], streams["replay_failed"] = self.vec.world.episode.clone(), self.vec.replay_failed
+
+        def close(self):
+            pass
+
+    watch = lambda config, vec, rank, run_dir, first: StreamWatcher(vec)  # noqa: E731
+    config = tiny_config(iterations=3, replay_failed=2, overrides={"max_steps": 8})
+    summary = run_training(config, quiet=True, observer_factory=watch)
+    episodes = sum(record["episodes"] for record in summary["history"])
+    advanced = int((streams["after"] - streams["before"]).sum())
+    # The untrained picker fails every 8-step episode, so a world's stream advances once in three episodes
+    assert streams["replay_failed"] == 2 and summary["history"][-1]["success_rate"] == 0.0
+    assert 3 * advanced <= episodes < 3 * (advanced + config.envs_per_worker) and advanced > 0

@@ -236,3 +236,23 @@ def test_an_obstacle_limit_makes_the_later_slots_of_new_episodes_harmless(draw_a
     assert limited.solid.all() and torch.equal(limited.solid.sum(dim=1), torch.full((32,), 6))
     with pytest.raises(ValueError, match="obstacle limit=7 is out of range"):
         limited.limit_obstacles(7)
+
+
+@pytest.mark.parametrize("draw_ahead", [False, True])
+def test_a_world_asked_to_play_again_gets_its_last_scene_and_its_stream_waits(draw_ahead):
+    world, reference = _world(num_envs=16, seed=9), _world(num_envs=16, seed=9)
+    ids = torch.arange(16)
+    world.reset_idx(ids, draw_ahead=draw_ahead)
+    before = world.stem_point.clone(), world.obstacles.centre.clone(), world.episode.clone()
+    again = ids % 2 == 0
+    world.reset_idx(ids, draw_ahead=draw_ahead, again=again)
+    assert torch.equal(world.stem_point[again], before[0][again])
+    assert torch.equal(world.obstacles.centre[again], before[1][again])
+    assert torch.equal(world.episode, before[2] + (~again).long())
+    assert not torch.equal(world.stem_point[~again], before[0][~again])
+    # The others go on with their streams as if none had waited; the ones that did catch up a reset later
+    reference.reset_idx(ids, draw_ahead=draw_ahead)
+    reference.reset_idx(ids, draw_ahead=draw_ahead)
+    assert torch.equal(world.stem_point[~again], reference.stem_point[~again])
+    world.reset_idx(ids, draw_ahead=draw_ahead)
+    assert torch.equal(world.stem_point[again], reference.stem_point[again])
