@@ -168,6 +168,7 @@ class EpisodeRecorder:
         """The scene of ``world``'s episode that has just taken its first step, and its frame 0."""
         w, task = env.world, env.task
         present = w.obstacles.present[world]
+        solid = None if w.solid is None or bool(w.solid[world].all()) else w.solid[world]  # (K,) under a curriculum
         start_points, start_capsules = w.arm_geometry(w.episode_start_q[world : world + 1])
         N = w.num_bunches
         frame0 = {
@@ -185,7 +186,7 @@ class EpisodeRecorder:
             "stream_episode": int(w.episode[world]) - 1,
             "first_step": self.steps_before + self.steps_seen - 1,
             "iteration": self.iteration(),
-            "obstacle_limit": None if w.solid is None or bool(w.solid[world].all()) else int(w.solid[world].sum()),
+            "obstacle_limit": None if solid is None else int(solid.sum()),
             "stem_point": w.stem_point[world].cpu().numpy(),
             "hold_point": w.hold_point[world].cpu().numpy(),
             "cell_point": w.cell_point[w.bunch_cell[world]].cpu().numpy() if w.collector is not None else np.zeros((N, 3), np.float32),
@@ -193,7 +194,7 @@ class EpisodeRecorder:
             "obstacle_rotation": w.obstacles.rotation[world][present].cpu().numpy(),
             "obstacle_half_extents": w.obstacles.half_extents[world][present].cpu().numpy(),
             "obstacle_flexible": w.obstacles.flexible[world][present].cpu().numpy(),
-            "obstacle_solid": None if w.solid is None or bool(w.solid[world][present].all()) else w.solid[world][present].cpu().numpy(),
+            "obstacle_solid": None if solid is None else solid[present].cpu().numpy(),
             "frame0": frame0,
             "frames": [],
         }
