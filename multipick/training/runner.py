@@ -25,6 +25,7 @@ from multipick.training.checkpoint import BEST_CHECKPOINT, read_checkpoint
 from multipick.training.curriculum import ObstacleCurriculum
 from multipick.training.noise import ActionNoiseBound
 from multipick.training.progress import Progress, StopRequest, iteration_stats
+from multipick.training.storage import RowGatherStorage
 from multipick.training.validation import Validation
 from multipick.training.workers import Workers
 
@@ -73,6 +74,7 @@ class MultipickRunner(OnPolicyRunner):
             self.log_file = open(Path(log_dir) / "train.log", "a", encoding="utf-8")  # noqa: SIM115
         with self._quiet():
             super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        self.alg.storage = RowGatherStorage.sharing(self.alg.storage)
 
     # ------------------------------------------------------------------ distributed set-up
     def _configure_multi_gpu(self) -> None:
