@@ -4,7 +4,8 @@ Every method drives the same batched environment on the same scenes (episode ``i
 ``seed + i``'s first episode), with the same collision model, the same 2° step limit and the same
 success definition: the environment decides every outcome. RRT-Connect plans each scene's path
 before the episode (its planning time is its decision time) and a :class:`PathFollower` plays it;
-the potential field and the policy choose every step.
+the potential field and the policy choose every step. ``policy+shield`` is the policy behind a
+:class:`SafetyShield`: a move that would touch something is replaced by the closest safe one.
 """
 
 from __future__ import annotations
@@ -22,9 +23,12 @@ from multipick.planners.configuration_space import ArmSpace
 from multipick.planners.follower import PathFollower
 from multipick.planners.potential_field import PotentialField, PotentialFieldConfig
 from multipick.planners.rrt_connect import RRTConnect, RRTConnectConfig
+from multipick.planners.shield import SafetyShield, ShieldConfig
 
-METHODS = ("policy", "rrt-connect", "apf")
+METHODS = ("policy", "policy+shield", "rrt-connect", "apf")
 """What ``multipick evaluate --planner`` runs."""
+POLICY_METHODS = ("policy", "policy+shield")
+"""Methods that drive a trained policy (they need a checkpoint and solve any task)."""
 PLANNER_TASKS = ("pick",)
 """Tasks the planners solve: one arm to one target."""
 # Worlds stepped at once; more episodes run in several batches.
@@ -87,6 +91,7 @@ def evaluate_method(
     recording=None,
     rrt: RRTConnectConfig | None = None,
     apf: PotentialFieldConfig | None = None,
+    shield: ShieldConfig | None = None,
 ) -> dict:
     """One method on ``episodes`` scenes from ``seed``: the ``evaluate`` figures plus path and timing detail.
 
@@ -97,11 +102,15 @@ def evaluate_method(
         recording: An ``EpisodeFile`` that records the first episodes, or None.
         rrt: RRT-Connect settings (default ones when None).
         apf: Potential-field settings (default ones when None).
+        shield: Safety-shield settings of ``policy+shield`` (default ones when None).
 
     Returns:
         The summary of :meth:`EpisodeResults.summary`, with ``method``, ``tool_path_m_success``
         and ``joint_path_rad_success`` (means over successful episodes), ``planning_ms_per_target``,
-        ``decision_ms_per_target`` (all time spent choosing motions, per episode),
+        ``decision_ms_per_target`` (all time spent choosing motions, per episode; the policy
+        decides only for the worlds whose episode still runs), ``shielded_steps_per_episode`` and
+        ``shielded_episode_rate`` (``policy+shield``: moves replaced, and the share of episodes
+        with one at least),
         ``first_move_ms`` (single-world time before the first move), ``no_path`` (RRT-Connect
         queries that found none), ``collision_causes`` (the share of episodes ending in each kind
         of contact, see :class:`CollisionCauses`) and ``per_episode`` lists for comparisons on
@@ -109,21 +118,24 @@ def evaluate_method(
     """
     check_method(method, task, policy)
     overrides = dict(overrides or {})
-    parts, joint_paths, plan_times, no_path, causes = [], [], [], 0, CollisionCauses()
+    parts, joint_paths, plan_times, no_path, causes, shielded = [], [], [], 0, CollisionCauses(), []
     for first in range(0, episodes, BATCH):
         count = min(BATCH, episodes - first)
         env = multipick.make_vec_env(task, num_envs=count, seed=seed + first, device=device, **overrides)
         env.autoreset = False
-        if policy is not None and method == "policy":
+        if policy is not None and method in POLICY_METHODS:
             policy.check_env(env)
         if recording is not None:
             recording.watch(env)
-        act, plans = method_actor(method, env, policy, rrt, apf)
+        act, plans = method_actor(method, env, policy, rrt, apf, shield=shield)
         plan_times += [plan.seconds for plan in plans]
         no_path += sum(plan.waypoints is None for plan in plans)
         joint = JointPath(env)
-        parts.append(run_episodes(env, act, on_step=lambda *step: (joint(*step), causes(*step))))
+        on_step = lambda *step: (joint(*step), causes(*step))  # noqa: E731
+        parts.append(run_episodes(env, act, on_step, act_on_running=method in POLICY_METHODS))
         joint_paths.append(joint.length.cpu())
+        if isinstance(act, SafetyShield):
+            shielded.append(act.interventions.cpu())
     results = EpisodeResults.concatenate(parts)
     agents = tuple(results.stats)
     summary = results.summary(agents)
@@ -141,9 +153,10 @@ def evaluate_method(
         planning_ms_per_target=1e3 * planning / episodes,
         decision_ms_per_target=1e3 * (planning + results.decision_seconds) / episodes,
         first_move_ms=(1e3 * statistics.median(plan_times) if plan_times
-                       else first_move_latency(method, task, seed, overrides, device, policy, apf)),  # fmt: skip
+                       else first_move_latency(method, task, seed, overrides, device, policy, apf, shield)),  # fmt: skip
         no_path=no_path,
         collision_causes=causes.shares(episodes),
+        **shield_figures(torch.cat(shielded) if shielded else None),
         per_episode={"success": success.tolist(), "tool_path_m": tool_path.tolist(), "joint_path_rad": joint_path.tolist()},
     )
     return summary
@@ -153,24 +166,30 @@ def check_method(method: str, task: str, policy=None) -> None:
     """Raises a one-line ``ValueError`` unless ``method`` can drive ``task`` (the policy needs a checkpoint)."""
     if method not in METHODS:
         raise ValueError(f"--planner {method!r} is not a method; allowed: {', '.join(METHODS)}")
-    if method != "policy" and task not in PLANNER_TASKS:
+    if method not in POLICY_METHODS and task not in PLANNER_TASKS:
         raise ValueError(f"--planner {method} plans for one arm and one target; allowed tasks: {', '.join(PLANNER_TASKS)}")
-    if method == "policy" and policy is None:
-        raise ValueError("--planner policy needs --checkpoint PATH")
+    if method in POLICY_METHODS and policy is None:
+        raise ValueError(f"--planner {method} needs --checkpoint PATH")
 
 
-def method_actor(method: str, env: VecEnv, policy=None, rrt=None, apf=None, avoid_flexible: bool | None = None):
+def method_actor(
+    method: str, env: VecEnv, policy=None, rrt=None, apf=None, avoid_flexible: bool | None = None, shield=None
+):
     """What drives ``env``'s worlds for ``method``, and the RRT-Connect plans it follows (none for the others).
 
     Args:
         avoid_flexible: Whether the planners treat flexible obstacles as obstacles; None keeps the
             potential field's own setting and plans RRT-Connect around every obstacle.
+        shield: :class:`ShieldConfig` of ``policy+shield`` (default settings when None).
 
     Returns:
-        ``(act, plans)``: an actor for :func:`run_episodes` and a list of :class:`PlannedPath`.
+        ``(act, plans)``: an actor for :func:`run_episodes` (the policy methods' decide for the
+        worlds still running, ``act(observations, env_ids)``) and a list of :class:`PlannedPath`.
     """
     if method == "policy":
-        return policy, []
+        return (lambda obs, env_ids=None: policy(obs)), []
+    if method == "policy+shield":
+        return SafetyShield(env, policy, shield), []
     if method == "apf":
         config = apf or PotentialFieldConfig()
         if avoid_flexible is not None:
@@ -197,13 +216,14 @@ def plan_paths(env: VecEnv, config: RRTConnectConfig | None, avoid_flexible: boo
     return plans
 
 
-def first_move_latency(method, task, seed, overrides, device, policy=None, apf=None) -> float:
+def first_move_latency(method, task, seed, overrides, device, policy=None, apf=None, shield=None) -> float:
     """Median wall time of one decision for a single world (ms): what a robot waits before each move."""
     env = multipick.make_vec_env(task, num_envs=1, seed=seed, device=device, **overrides)
     env.autoreset = False
-    if method == "policy":
+    if method in POLICY_METHODS:
         obs = env.observations()
-        decide = lambda: policy(obs)  # noqa: E731
+        act, _ = method_actor(method, env, policy, shield=shield)
+        decide = lambda: act(obs)  # noqa: E731
     else:
         field = PotentialField(env, apf)
         decide = field.actions
@@ -214,6 +234,17 @@ def first_move_latency(method, task, seed, overrides, device, policy=None, apf=N
         decide()
         times.append(time.perf_counter() - tic)
     return 1e3 * statistics.median(times)
+
+
+def shield_figures(interventions: torch.Tensor | None) -> dict:
+    """The safety shield's moves replaced per episode and the share of episodes with any, from its
+    per-world counts ``(episodes,)``; nothing for a method without a shield."""
+    if interventions is None:
+        return {}
+    return {
+        "shielded_steps_per_episode": interventions.double().mean().item(),
+        "shielded_episode_rate": (interventions > 0).double().mean().item(),
+    }
 
 
 def common_paths(results: list[dict]) -> dict:
@@ -236,16 +267,20 @@ def format_comparison(results: list[dict], common: dict) -> str:
     lines = [
         f"{first['task']} on {first['episodes']} scenes from seed {first['seed']} (same scenes, collision model, "
         "step limit and success test for every method)",
-        f"  {'method':<13}{'success':>9}{'collision':>11}{'timeout':>9}{'steps':>8}{'tool m':>9}{'joint rad':>11}"
+        f"  {'method':<15}{'success':>9}{'collision':>11}{'timeout':>9}{'steps':>8}{'tool m':>9}{'joint rad':>11}"
         f"{'decide ms/target':>18}{'first move ms':>15}",
     ]
     for r in results:
         lines.append(
-            f"  {r['method']:<13}{r['success_rate']:>9.1%}{r['collision_rate']:>11.1%}{r['timeout_rate']:>9.1%}"
+            f"  {r['method']:<15}{r['success_rate']:>9.1%}{r['collision_rate']:>11.1%}{r['timeout_rate']:>9.1%}"
             f"{r['mean_steps']:>8.1f}{format_number(r['tool_path_m_success'], '9.3f')}{format_number(r['joint_path_rad_success'], '11.3f')}"
             f"{r['decision_ms_per_target']:>18.3f}{r['first_move_ms']:>15.3f}"
         )
     lines.append("  (paths: means over each method's successful episodes)")
+    for r in results:
+        if "shielded_steps_per_episode" in r:
+            lines.append(f"  {r['method']}: {r['shielded_steps_per_episode']:.2f} moves replaced per episode, "
+                         f"in {r['shielded_episode_rate']:.1%} of the episodes")  # fmt: skip
     if len(results) > 1:
         lines.append(f"  on the {common['episodes']} scenes every method solved:")
         reference = common.get("rrt-connect")
@@ -256,7 +291,7 @@ def format_comparison(results: list[dict], common: dict) -> str:
                 ratio = (f"   vs rrt-connect: tool {row['tool_path_m'] / reference['tool_path_m'] - 1:+.1%}, "
                          f"joint {row['joint_path_rad'] / reference['joint_path_rad'] - 1:+.1%}")  # fmt: skip
             lines.append(
-                f"  {r['method']:<13}tool {format_number(row['tool_path_m'], '.3f')} m   joint "
+                f"  {r['method']:<15}tool {format_number(row['tool_path_m'], '.3f')} m   joint "
                 f"{format_number(row['joint_path_rad'], '.3f')} rad{ratio}"
             )
     return "\n".join(lines)

@@ -15,9 +15,16 @@ from pathlib import Path
 from multipick.env.vec_env import REWARD_TERMS
 from multipick.planners.potential_field import PotentialFieldConfig
 from multipick.planners.rrt_connect import RRTConnectConfig
+from multipick.planners.shield import ShieldConfig
 from multipick.training.checkpoint import Policy, checkpoints
 from multipick.training.validation import VALIDATION_SEED_BASE
-from runners.comparison import METHODS, common_paths, evaluate_method, format_comparison
+from runners.comparison import (
+    METHODS,
+    POLICY_METHODS,
+    common_paths,
+    evaluate_method,
+    format_comparison,
+)
 from runners.pipeline import format_pipeline, run_pipeline
 from runners.play import parse_overrides
 
@@ -43,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--apf", action="append", default=[], metavar="FIELD=VALUE",
         help="a potential-field setting, e.g. --apf repulsion=1e-5 (fields: attraction, switch_distance, repulsion, "
         "influence, min_gap, gain, avoid_flexible)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--shield", action="append", default=[], metavar="FIELD=VALUE",
+        help="a safety-shield setting of --planner policy+shield, e.g. --shield candidates=128 (fields: candidates, spread, seed)",
     )  # fmt: skip
     parser.add_argument(
         "--pipeline", action="store_true",
@@ -96,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
     if args.pipeline:
         if len(methods) != 1 or args.curve or args.record:
             raise ValueError("--pipeline takes one --planner method and no --curve or --record")
+        if methods[0] == "policy+shield":
+            raise ValueError("--pipeline takes --planner policy, rrt-connect or apf (the shield has no rigid and flexible modes)")
         result = pipeline(methods[0], args)
         print(format_pipeline(result))
     elif methods != ["policy"] or args.report is not None:
@@ -181,11 +194,15 @@ def parse_methods(text: str) -> list[str]:
     return methods
 
 
-def scenes_of(args: argparse.Namespace, needs_policy: bool):
-    """The policy (or None), the task and the overrides that fix the scenes of an evaluation."""
+def scenes_of(args: argparse.Namespace, policy_method: str | None):
+    """The policy (or None), the task and the overrides that fix the scenes of an evaluation.
+
+    Args:
+        policy_method: The method that needs the policy, if any (a checkpoint is then required).
+    """
     policy = Policy.load(args.checkpoint, device=args.device) if args.checkpoint else None
-    if needs_policy and policy is None:
-        raise ValueError("--planner policy needs --checkpoint PATH")
+    if policy_method is not None and policy is None:
+        raise ValueError(f"--planner {policy_method} needs --checkpoint PATH")
     task = policy.task if policy is not None else (args.task or "pick")
     if policy is not None and args.task not in (None, task):
         raise ValueError(f"--task {args.task} differs from the checkpoint's task {task}; leave --task out")
@@ -195,7 +212,7 @@ def scenes_of(args: argparse.Namespace, needs_policy: bool):
 
 def pipeline(method: str, args: argparse.Namespace) -> dict:
     """The paper's pipeline for one method (see :mod:`runners.pipeline`)."""
-    policy, task, overrides = scenes_of(args, method == "policy")
+    policy, task, overrides = scenes_of(args, method if method == "policy" else None)
     return run_pipeline(
         method, task, args.episodes, args.seed, overrides, args.device, policy if method == "policy" else None,
         planner_settings(RRTConnectConfig, args.rrt, "--rrt"), planner_settings(PotentialFieldConfig, args.apf, "--apf"),
@@ -204,7 +221,7 @@ def pipeline(method: str, args: argparse.Namespace) -> dict:
 
 def compare(methods: list[str], args: argparse.Namespace) -> dict:
     """Each method on the same scenes; the policy's task and overrides fix the scenes when it is given."""
-    policy, task, overrides = scenes_of(args, "policy" in methods)
+    policy, task, overrides = scenes_of(args, next((method for method in methods if method in POLICY_METHODS), None))
     recording = None
     if args.record:
         from multipick.recording.episode_file import EpisodeFile
@@ -213,17 +230,20 @@ def compare(methods: list[str], args: argparse.Namespace) -> dict:
         recording = EpisodeFile(args.record, source, limit=args.record_episodes)
     rrt = planner_settings(RRTConnectConfig, args.rrt, "--rrt")
     apf = planner_settings(PotentialFieldConfig, args.apf, "--apf")
+    shield = planner_settings(ShieldConfig, args.shield, "--shield")
     results = []
     try:
         for method in methods:
             results.append(
-                evaluate_method(method, task, args.episodes, args.seed, overrides, args.device, policy, recording, rrt, apf)
+                evaluate_method(
+                    method, task, args.episodes, args.seed, overrides, args.device, policy, recording, rrt, apf, shield
+                )
             )
     finally:
         if recording is not None:
             recording.close()
     for result in results:
-        if result["method"] == "policy":
+        if result["method"] in POLICY_METHODS:
             result.update(checkpoint=str(policy.path), iterations=policy.iterations)
     return {"task": task, "episodes": args.episodes, "seed": args.seed, "methods": results, "common": common_paths(results)}
 

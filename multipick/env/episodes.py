@@ -84,7 +84,9 @@ class EpisodeResults:
         return result
 
 
-def run_episodes(env: VecEnv, act: Actor, on_step: Callable | None = None) -> EpisodeResults:
+def run_episodes(
+    env: VecEnv, act: Actor, on_step: Callable | None = None, act_on_running: bool = False
+) -> EpisodeResults:
     """Plays the first episode of every world with ``act`` until all have ended.
 
     Finished worlds stand still (zero actions) while the others play on; ``env`` must not reset
@@ -94,6 +96,10 @@ def run_episodes(env: VecEnv, act: Actor, on_step: Callable | None = None) -> Ep
         env: The batched environment, just reset.
         act: The policy.
         on_step: Called after each step with ``(env, actions, rewards, infos, finished_before)``.
+        act_on_running: Ask ``act`` only for the worlds whose episode still runs, as
+            ``act(observations, env_ids)``: their observation rows ``(R, D)`` (in world order) and
+            indices ``(R,)``; it returns their actions ``(R, n)``. No decision is made (or timed)
+            for a finished world.
     """
     if env.autoreset:
         raise ValueError("run_episodes needs an environment without autoreset")
@@ -105,7 +111,7 @@ def run_episodes(env: VecEnv, act: Actor, on_step: Callable | None = None) -> Ep
     decision_seconds, steps_taken = 0.0, 0
     while not bool(finished.all()):
         tic = time.perf_counter()
-        actions = act(obs)
+        actions = act_on(running_rows(finished), act, obs) if act_on_running else act(obs)
         decision_seconds += time.perf_counter() - tic
         actions = {agent: torch.where(finished.unsqueeze(-1), 0.0, a.to(env.device)) for agent, a in actions.items()}
         obs, rewards, _, _, infos = env.step(actions)
@@ -129,3 +135,15 @@ def run_episodes(env: VecEnv, act: Actor, on_step: Callable | None = None) -> Ep
         finished |= ending
     stats = {agent: {key: value.cpu() for key, value in table.items()} for agent, table in stats.items()}
     return EpisodeResults(stats, trail, decision_seconds, steps_taken)
+
+
+def running_rows(finished: torch.Tensor) -> torch.Tensor:
+    """The indices of the worlds whose episode still runs ``(R,)``, from the finished mask ``(B,)``."""
+    return (~finished).nonzero().squeeze(-1)
+
+
+def act_on(rows: torch.Tensor, act: Callable, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``act(observations, env_ids)`` on the worlds ``rows`` only; every other world gets a zero action."""
+    chosen = act({agent: o.index_select(0, rows) for agent, o in obs.items()}, rows)
+    B = next(iter(obs.values())).shape[0]
+    return {agent: a.new_zeros(B, a.shape[-1]).index_copy_(0, rows.to(a.device), a) for agent, a in chosen.items()}

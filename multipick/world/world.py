@@ -409,11 +409,43 @@ class World:
             actions: ``(B, A, n)``.
         """
         o = self.obstacles
-        q = torch.maximum(torch.minimum(self.q + actions.clamp(-1.0, 1.0) * self.action_step, self.joint_upper), self.joint_lower)
         soft = self._soft(o.flexible, self.solid)
-        geometry = self._configured(q, o.centre, o.rotation, o.half_extents, soft, self.carrying, self._kernels)
+        geometry = self._configured(self.moved_q(actions), o.centre, o.rotation, o.half_extents, soft, self.carrying, self._kernels)
         for name, value in zip(self._GEOMETRY, geometry):
             setattr(self, name, value)
+
+    def moved_q(self, actions: torch.Tensor, q: torch.Tensor | None = None) -> torch.Tensor:
+        """The joint angles that :meth:`move` would reach: ``q + actions × step``, inside joint limits.
+
+        Args:
+            actions: ``(m, A, n)``, or candidates ``(m, C, A, n)``.
+            q: The joint angles moved from, ``(m, A, n)`` (default: every world's, ``m = B``).
+        """
+        q = self.q if q is None else q
+        q = q if actions.dim() == 3 else q.unsqueeze(1)
+        return torch.maximum(torch.minimum(q + actions.clamp(-1.0, 1.0) * self.action_step, self.joint_upper), self.joint_lower)
+
+    def contact_if_moved(self, actions: torch.Tensor, env_ids: torch.Tensor | None = None) -> torch.Tensor:
+        """Whether each arm would be in a terminal contact after each candidate move; nothing moves.
+
+        The same contact test as :meth:`move` and :meth:`contacts` (rigid obstacles, the deck, the
+        box, the other arm, the carried bunch), for ``C`` candidate actions of each world at once.
+
+        Args:
+            actions: Candidate actions of every arm, ``(m, C, A, n)``.
+            env_ids: The ``m`` worlds tested, ``(m,)`` (default: all of them).
+
+        Returns:
+            ``(m, C, A)`` bool.
+        """
+        ids = torch.arange(self.num_worlds, device=self.device) if env_ids is None else env_ids
+        m, C = actions.shape[:2]
+        o = self.obstacles
+        soft = self._soft(o.flexible, self.solid)
+        per_candidate = [t[ids].repeat_interleave(C, dim=0) for t in (o.centre, o.rotation, o.half_extents, soft, self.carrying)]
+        q = self.moved_q(actions, self.q[ids]).flatten(0, 1)  # (m C, A, n)
+        contact = self._configured(q, *per_candidate)[-1]  # (m C, A)
+        return contact.view(m, C, -1)
 
     def _configured(self, q, centre, rotation, half_extents, soft, carrying, kernels=None):
         """Joint points, capsules, obstacle distances, closest parameters, carried-bunch distances and

@@ -1,0 +1,91 @@
+"""A safety shield around a policy: every move is tested against the world's collision model first.
+
+A learned policy fails mostly by touching an obstacle. Before each step the shield tests every
+world's proposed move (all arms at once) with :meth:`World.contact_if_moved`, the environment's
+own contact test. A world whose move would touch something gets the closest safe alternative
+instead: ``candidates`` moves drawn around the policy's action, and standing still. Standing still
+is safe wherever the scene itself holds still (the arm stands where it stood a step ago, which
+touched nothing), so in ``pick`` the shield rules out every collision; its cost is a time-out
+where the policy keeps pushing the same way. The nudge off the blocked direction often lets the
+policy find its way round (the next observation differs), as a robot's safety controller would.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from multipick.configuration import check_range
+from multipick.env.vec_env import VecEnv
+
+
+@dataclass
+class ShieldConfig:
+    """Settings of the safety shield."""
+
+    candidates: int = 64
+    """Alternative moves tried for a world whose own move would touch something."""
+    spread: float = 0.7
+    """Standard deviation of the alternatives around the policy's action (in action units, ±1 a full step)."""
+    seed: int = 0
+    """Seed of the alternatives."""
+
+    def validate(self) -> None:
+        """Raises ``ValueError`` naming the first bad field."""
+        check_range("candidates", self.candidates, 1)
+        check_range("spread", self.spread, 0.0, open_low=True)
+
+
+class SafetyShield:
+    """An actor that passes ``act``'s actions on, replacing each move that would touch something.
+
+    Args:
+        env: The batched environment the actions are for (its world is read, never moved).
+        act: The shielded actor: observations per agent ``(B, D)`` → actions ``(B, n)``.
+        config: Shield settings.
+
+    Attributes:
+        interventions: Steps at which each world's move was replaced, ``(B,)``.
+    """
+
+    def __init__(self, env: VecEnv, act: Callable, config: ShieldConfig | None = None):
+        self.env = env
+        self.act = act
+        self.config = config or ShieldConfig()
+        self.config.validate()
+        self.generator = torch.Generator(device=env.device).manual_seed(self.config.seed)
+        self.interventions = torch.zeros(env.num_envs, dtype=torch.int64, device=env.device)
+
+    def __call__(self, observations: dict[str, torch.Tensor], env_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """This step's actions: the policy's, or the safe alternative closest to them.
+
+        Args:
+            observations: Per agent, the observation rows of the worlds ``env_ids``, ``(m, D)``.
+            env_ids: The worlds deciding now, ``(m,)`` (default: all of them, in order).
+        """
+        env, world = self.env, self.env.world
+        ids = torch.arange(env.num_envs, device=env.device) if env_ids is None else env_ids.to(env.device)
+        proposed = self.act(observations)
+        action = torch.stack([proposed[agent].to(env.device) for agent in env.agents], dim=1).clamp(-1.0, 1.0)  # (m, A, n)
+        blocked = world.contact_if_moved(action.unsqueeze(1), ids).any(dim=-1).squeeze(1).nonzero().squeeze(-1)  # (j,)
+        if blocked.numel() > 0:
+            action[blocked] = self.safe_alternatives(action[blocked], ids[blocked])
+            self.interventions[ids[blocked]] += 1
+        return {agent: action[:, a] for a, agent in enumerate(env.agents)}
+
+    def safe_alternatives(self, action: torch.Tensor, env_ids: torch.Tensor) -> torch.Tensor:
+        """The closest move to ``action`` ``(m, A, n)`` that touches nothing, among the candidates and
+        standing still; the policy's own move where every one of them touches something."""
+        c = self.config
+        m = action.shape[0]
+        noise = torch.randn((m, c.candidates, *action.shape[1:]), generator=self.generator, device=action.device)
+        candidates = torch.cat(
+            ((action.unsqueeze(1) + c.spread * noise).clamp(-1.0, 1.0), torch.zeros_like(action).unsqueeze(1)), dim=1
+        )  # (m, C + 1, A, n)
+        safe = ~self.env.world.contact_if_moved(candidates, env_ids).any(dim=-1)  # (m, C + 1)
+        distance = (candidates - action.unsqueeze(1)).flatten(2).norm(dim=-1).masked_fill(~safe, float("inf"))
+        best = distance.argmin(dim=1)  # (m,)
+        chosen = candidates[torch.arange(m, device=action.device), best]
+        return torch.where(safe.any(dim=1)[:, None, None], chosen, action)

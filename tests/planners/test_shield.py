@@ -1,0 +1,76 @@
+"""The safety shield: its contact test is the environment's, and it turns collisions into safe moves."""
+
+import pytest
+import torch
+
+import multipick
+from multipick.env.episodes import run_episodes
+from multipick.planners.shield import SafetyShield, ShieldConfig
+from runners.cli import main
+
+
+def fresh_env(task: str, num_envs: int, seed: int = 3, **overrides):
+    env = multipick.make_vec_env(task, num_envs=num_envs, seed=seed, **overrides)
+    env.autoreset = False
+    return env
+
+
+@pytest.mark.parametrize("task", ["pick", "dual"])
+def test_contact_if_moved_predicts_the_contact_of_the_move(task):
+    env = fresh_env(task, 16)
+    world = env.world
+    generator = torch.Generator().manual_seed(1)
+    predicted_contacts = 0
+    for _ in range(60):
+        candidates = torch.randn(world.num_worlds, 3, world.num_arms, world.n_joints, generator=generator).sign()
+        predicted = world.contact_if_moved(candidates)  # (B, 3, A)
+        some = torch.tensor([2, 5, 11])
+        assert torch.equal(world.contact_if_moved(candidates[some], some), predicted[some])  # a subset of worlds
+        world.move(candidates[:, 1])
+        assert torch.equal(predicted[:, 1], world.rigid_contact)
+        predicted_contacts += int(predicted.sum())
+    assert predicted_contacts > 0  # contacts were predicted, not only their absence
+
+
+def reckless_actor(obs, env_ids=None):
+    """Full speed, always the same way for each world: it runs into whatever lies on its path."""
+    rows = obs["picker"]
+    return {"picker": torch.sin(13 * rows[:, :4].sum(-1, keepdim=True) + torch.arange(4)).sign()}
+
+
+def test_the_shield_turns_every_pick_collision_into_a_safe_move():
+    plain = run_episodes(fresh_env("pick", 12, max_steps=30), reckless_actor, act_on_running=True).stats["picker"]
+    env = fresh_env("pick", 12, max_steps=30)
+    shield = SafetyShield(env, reckless_actor, ShieldConfig(candidates=16))
+    shielded = run_episodes(env, shield, act_on_running=True).stats["picker"]
+    crashed = plain["collided"].bool()
+    assert crashed.any()
+    assert not shielded["collided"].bool().any()  # standing still is always safe in a still scene
+    assert (shield.interventions[crashed] > 0).all()
+    untouched = shield.interventions == 0  # no move replaced: the very same episode
+    assert untouched.any()
+    for key in ("success", "steps", "path_length"):
+        assert torch.equal(plain[key][untouched], shielded[key][untouched]), key
+
+
+def test_a_safe_policy_passes_the_shield_unchanged():
+    env = fresh_env("dual", 4)
+    shield = SafetyShield(env, lambda obs: {agent: torch.zeros(4, env.action_dim) for agent in env.agents})
+    actions = shield(env.observations())
+    assert set(actions) == set(env.agents) and all(bool((a == 0).all()) for a in actions.values())
+    assert int(shield.interventions.sum()) == 0
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["evaluate", "--planner", "policy+shield"], "--planner policy+shield needs --checkpoint"),
+        (["evaluate", "--planner", "apf", "--shield", "candidates=0"], "candidates=0 is out of range"),
+        (["evaluate", "--planner", "apf", "--shield", "radius=1"], "--shield radius: unknown field; allowed: candidates"),
+        (["evaluate", "--pipeline", "--planner", "policy+shield"], "--pipeline takes --planner policy, rrt-connect or apf"),
+    ],
+)
+def test_bad_shield_input_is_one_line(capsys, argv, message):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err
