@@ -14,6 +14,7 @@ import multipick
 from multipick.env.episodes import run_episodes
 from multipick.env.vec_env import REWARD_TERMS
 from multipick.planners.scripted import ScriptedController
+from multipick.planners.shield import SafetyShield
 
 # Rows printed per agent before the summary (the summary covers every episode).
 SHOWN_EPISODES = 20
@@ -30,6 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="inverse kinematics and straight moves, the arms taking turns (ignores obstacles)",
     )
+    parser.add_argument(
+        "--shield", action="store_true",
+        help="put the actions behind the safety shield: a move that would collide becomes the closest safe one",
+    )  # fmt: skip
     parser.add_argument("--episodes", type=int, default=5, help="number of episodes (default: 5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenes and of the random actions (default: 0)")
     parser.add_argument(
@@ -68,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         generator = torch.Generator().manual_seed(args.seed)
         act = lambda obs: {agent: torch.rand(B, env.action_dim, generator=generator) * 2 - 1 for agent in env.agents}  # noqa: E731
+    if args.shield:
+        act = SafetyShield(env, act)
     start_points = env.world.joint_points[0].clone()
     recording = None
     if args.record:
@@ -75,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
 
         name = "trained" if policy is not None else ("scripted" if args.scripted else "random")
         source = {"kind": "play", "task": task, "overrides": overrides, "policy": str(policy.path) if policy else name,
-                  "seed": args.seed}  # fmt: skip
+                  "seed": args.seed, "shield": args.shield}  # fmt: skip
         recording = EpisodeFile(args.record, source)
         recording.watch(env)
     try:
@@ -106,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if env.world.collector is not None:
         summary += f", bunches placed {first['bunches_placed'].mean().item():.2f} of {env.world.num_bunches}"
+    if args.shield:
+        summary += f", the shield replaced {int(act.interventions.sum())} moves in {int((act.interventions > 0).sum())} episodes"
     print(summary)
     if args.svg:
         from runners.picture import side_view_svg, write_svg

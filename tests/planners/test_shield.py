@@ -74,3 +74,9 @@ def test_bad_shield_input_is_one_line(capsys, argv, message):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err
+
+
+def test_play_puts_random_actions_behind_the_shield(capsys):
+    assert main(["play", "--random", "--task", "pick", "--episodes", "6", "--shield"]) == 0
+    summary = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "collision 0.0%" in summary and "the shield replaced" in summary

@@ -36,6 +36,20 @@ def test_evaluate_prints_a_table_and_writes_json(trained_run, tmp_path, capsys):
     assert result["decision_ms_per_step"] > 0 and result["agents"]["picker"]["path_length_m"] >= 0
 
 
+def test_evaluate_compares_the_policy_alone_and_behind_the_shield(trained_run, tmp_path, capsys):
+    out_file = tmp_path / "compare.json"
+    argv = ["evaluate", "--checkpoint", str(trained_run), "--planner", "policy,policy+shield", "--episodes", "6",
+            "--shield", "candidates=8", "--json", str(out_file)]  # fmt: skip
+    assert main(argv) == 0
+    assert "moves replaced per episode" in capsys.readouterr().out
+    alone, shielded = json.loads(out_file.read_text())["methods"]
+    assert (alone["method"], shielded["method"]) == ("policy", "policy+shield")
+    assert shielded["collision_rate"] == 0.0  # standing still is safe in pick's still scenes
+    assert shielded["success_rate"] >= alone["success_rate"]  # the shield only changes moves that would collide
+    assert "shielded_steps_per_episode" in shielded and "shielded_steps_per_episode" not in alone
+    assert shielded["checkpoint"] == alone["checkpoint"] and shielded["decision_ms_per_target"] > 0
+
+
 def test_evaluate_curve_covers_every_checkpoint(trained_run, capsys):
     assert main(["evaluate", "--checkpoint", str(trained_run), "--curve", "--episodes", "3"]) == 0
     out = capsys.readouterr().out.splitlines()
