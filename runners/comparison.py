@@ -186,10 +186,9 @@ def method_actor(
         ``(act, plans)``: an actor for :func:`run_episodes` (the policy methods' decide for the
         worlds still running, ``act(observations, env_ids)``) and a list of :class:`PlannedPath`.
     """
-    if method == "policy":
-        return (lambda obs, env_ids=None: policy(obs)), []
-    if method == "policy+shield":
-        return SafetyShield(env, policy, shield), []
+    if method in POLICY_METHODS:
+        act = lambda obs, env_ids=None: policy(obs)  # noqa: E731
+        return (act if method == "policy" else SafetyShield(env, act, shield)), []
     if method == "apf":
         config = apf or PotentialFieldConfig()
         if avoid_flexible is not None:

@@ -64,15 +64,20 @@ def run(args: argparse.Namespace) -> int:
     task = task or "dual"
     env = multipick.make_vec_env(task, num_envs=B, seed=args.seed, **overrides)
     env.autoreset = False  # each world plays one episode; finished worlds then stand still
+    # Each actor decides for the observation rows it is given (the worlds env_ids; None: all)
     if policy is not None:
         policy.check_env(env)
-        act = policy
+        act = lambda obs, env_ids=None: policy(obs)  # noqa: E731
     elif args.scripted:
         controller = ScriptedController(env)
-        act = lambda obs: controller.actions()  # noqa: E731
+        act = lambda obs, env_ids=None: {  # noqa: E731
+            agent: a if env_ids is None else a[env_ids] for agent, a in controller.actions().items()
+        }
     else:
         generator = torch.Generator().manual_seed(args.seed)
-        act = lambda obs: {agent: torch.rand(B, env.action_dim, generator=generator) * 2 - 1 for agent in env.agents}  # noqa: E731
+        act = lambda obs, env_ids=None: {  # noqa: E731
+            agent: torch.rand(len(obs[agent]), env.action_dim, generator=generator) * 2 - 1 for agent in env.agents
+        }
     if args.shield:
         act = SafetyShield(env, act)
     start_points = env.world.joint_points[0].clone()
@@ -86,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         recording = EpisodeFile(args.record, source)
         recording.watch(env)
     try:
-        results = run_episodes(env, act)
+        results = run_episodes(env, act, act_on_running=args.shield)  # the shield tests running worlds only
     finally:
         if recording is not None:
             recording.close()

@@ -5,7 +5,7 @@ world's proposed move (all arms at once) with :meth:`World.contact_if_moved`, th
 own contact test. A world whose move would touch something gets the closest safe alternative
 instead: ``candidates`` moves drawn around the policy's action, and standing still. Standing still
 is safe wherever the scene itself holds still (the arm stands where it stood a step ago, which
-touched nothing), so in ``pick`` the shield rules out every collision; its cost is a time-out
+touched nothing), so in ``pick`` and ``dual`` the shield rules out every collision; its cost is a time-out
 where the policy keeps pushing the same way. The nudge off the blocked direction often lets the
 policy find its way round (the next observation differs), as a robot's safety controller would.
 """
@@ -43,7 +43,8 @@ class SafetyShield:
 
     Args:
         env: The batched environment the actions are for (its world is read, never moved).
-        act: The shielded actor: observations per agent ``(B, D)`` → actions ``(B, n)``.
+        act: The shielded actor, ``act(observations, env_ids)``: the observation rows per agent
+            ``(m, D)`` of the worlds ``env_ids`` ``(m,)`` → their actions ``(m, n)``.
         config: Shield settings.
 
     Attributes:
@@ -67,7 +68,7 @@ class SafetyShield:
         """
         env, world = self.env, self.env.world
         ids = torch.arange(env.num_envs, device=env.device) if env_ids is None else env_ids.to(env.device)
-        proposed = self.act(observations)
+        proposed = self.act(observations, ids)
         action = torch.stack([proposed[agent].to(env.device) for agent in env.agents], dim=1).clamp(-1.0, 1.0)  # (m, A, n)
         blocked = world.contact_if_moved(action.unsqueeze(1), ids).any(dim=-1).squeeze(1).nonzero().squeeze(-1)  # (j,)
         if blocked.numel() > 0:

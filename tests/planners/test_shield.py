@@ -55,7 +55,7 @@ def test_the_shield_turns_every_pick_collision_into_a_safe_move():
 
 def test_a_safe_policy_passes_the_shield_unchanged():
     env = fresh_env("dual", 4)
-    shield = SafetyShield(env, lambda obs: {agent: torch.zeros(4, env.action_dim) for agent in env.agents})
+    shield = SafetyShield(env, lambda obs, env_ids: {agent: torch.zeros(4, env.action_dim) for agent in env.agents})
     actions = shield(env.observations())
     assert set(actions) == set(env.agents) and all(bool((a == 0).all()) for a in actions.values())
     assert int(shield.interventions.sum()) == 0
