@@ -31,7 +31,6 @@ class ObservationBuilder:
         observation_set: 'default', 'minimal', 'paper' or 'full'.
         nearest_obstacles: Number of obstacles ``M`` in an agent's observation.
         max_steps: Episode step limit (for the time feature of the full set).
-        compile: Fuse the observation into one kernel with ``torch.compile``.
     """
 
     def __init__(
@@ -41,7 +40,6 @@ class ObservationBuilder:
         observation_set: str,
         nearest_obstacles: int,
         max_steps: int,
-        compile: bool = False,
     ):
         self.world = world
         self.agents = agents
@@ -58,8 +56,6 @@ class ObservationBuilder:
         for i, agent in enumerate(agents):
             role[i, ROLE_SLOTS.index(agent)] = 1.0
         self.role = role  # (A, 2) one-hot role of each agent
-        if compile:
-            self.agent_observations = torch.compile(self.agent_observations, dynamic=False)
 
     # ------------------------------------------------------------------ sizes and bounds
     @property

@@ -58,9 +58,12 @@ class VecEnv:
         )  # fmt: skip
         task.bind(self.world)
         self.observer = ObservationBuilder(
-            self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps, compile=compile
+            self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps
         )
         self._motion_terms = torch.compile(motion_terms, dynamic=False) if compile else motion_terms
+        # The observations and the critic's state, each with the task's phases and progress: one kernel each
+        self._observe = torch.compile(self._observe_now, dynamic=False) if compile else self._observe_now
+        self._critic_state = torch.compile(self._critic_state_now, dynamic=False) if compile else self._critic_state_now
         # The task's targets are a small pure function of the state: one kernel
         self._task_targets = torch.compile(task.targets, dynamic=False) if compile else task.targets
         B, A, n = num_envs, len(self.agents), self.world.n_joints
@@ -281,14 +284,22 @@ class VecEnv:
     # ------------------------------------------------------------------ outputs
     def observations(self) -> dict[str, torch.Tensor]:
         """Every agent's current observation ``(B, D)``."""
-        targets = self.targets
-        phase = self.task.phase(self.world, targets)
-        progress = self.task.progress(self.world)
-        obs = self.observer.agent_observations(targets, self.best_distance, phase, progress, self.steps, self.last_action)
+        obs = self._observe()  # (B, A, D)
         return {agent: obs[:, i] for i, agent in enumerate(self.agents)}
 
     def critic_state(self) -> torch.Tensor:
         """The global state ``(B, Dc)`` for a centralised critic."""
+        return self._critic_state()
+
+    def _observe_now(self) -> torch.Tensor:
+        """Every agent's observation ``(B, A, D)`` in the current state."""
+        targets = self.targets
+        phase = self.task.phase(self.world, targets)
+        progress = self.task.progress(self.world)
+        return self.observer.agent_observations(targets, self.best_distance, phase, progress, self.steps, self.last_action)
+
+    def _critic_state_now(self) -> torch.Tensor:
+        """The critic's global state ``(B, Dc)`` in the current state."""
         targets = self.targets
         phase, progress = self.task.phase(self.world, targets), self.task.progress(self.world)
         return self.observer.critic_state(targets, self.best_distance, phase, progress, self.steps)

@@ -41,6 +41,8 @@ class AgentRowsEnv(RslVecEnv):
         self.device = env.device
         self.cfg = env.config
         self.episode_totals = EpisodeTotals(self.agents, self.device)
+        # The rows of both groups written in one kernel (with the critic's state) when the worlds are compiled
+        self._rows = torch.compile(self._observation_rows, dynamic=False) if env.compiled else self._observation_rows
         self._observations = self._collect_observations(env.observations())
 
     # ------------------------------------------------------------------ rsl-rl interface
@@ -89,13 +91,15 @@ class AgentRowsEnv(RslVecEnv):
     # ------------------------------------------------------------------ helpers
     def _collect_observations(self, obs: dict[str, torch.Tensor]) -> TensorDict:
         """Per-agent observations and the global state as ``(B * A, ·)`` groups."""
+        policy, critic = self._rows(obs)
+        return TensorDict({"policy": policy, "critic": critic}, batch_size=[self.num_envs], device=self.device)
+
+    def _observation_rows(self, obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ``policy`` rows ``(B * A, D)`` and the ``critic`` rows ``(B * A, D + Dc)``."""
         own = torch.stack([obs[agent] for agent in self.agents], dim=1)  # (B, A, D)
         state = self.env.critic_state().unsqueeze(1).expand(-1, self.num_agents, -1)  # (B, A, Dc)
         critic = torch.cat((own, state), dim=-1)
-        B = self.num_envs
-        return TensorDict(
-            {"policy": own.reshape(B, -1), "critic": critic.reshape(B, -1)}, batch_size=[B], device=self.device
-        )
+        return own.reshape(self.num_envs, -1), critic.reshape(self.num_envs, -1)
 
 
 class EpisodeTotals:

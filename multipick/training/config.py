@@ -81,7 +81,9 @@ class TrainConfig:
     clipped_value_loss: bool = True
     """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
     mixed_precision: bool = True
-    """Run the update's network passes in bfloat16 (rsl-rl's autocast); the rollout, losses and optimiser stay float32."""
+    """Run the update's network passes in bfloat16 (rsl-rl's autocast); the losses and optimiser stay float32."""
+    rollout_bfloat16: bool = True
+    """Run the rollout's policy and value passes in bfloat16 too (autocast), as the update sees them; the worlds stay float32."""
     save_interval: int = 10
     """Iterations between checkpoints (one is always written at the end)."""
     validation_episodes: int | None = None

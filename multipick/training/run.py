@@ -92,7 +92,8 @@ def run_training(
         if checkpoint is not None and best.is_file():  # a resumed run keeps the best it already had
             validation.best_success = read_checkpoint(best)["infos"].get("validation", {}).get("success_rate", -1.0)
     runner = MultipickRunner(
-        env, train_cfg, workers, str(run_dir), device, run_info, validation, config.noise_bound(), curriculum
+        env, train_cfg, workers, str(run_dir), device, run_info, validation, config.noise_bound(), curriculum,
+        rollout_bfloat16=config.rollout_bfloat16,
     )
     run_info["rsl_rl"]["obs_groups"] = runner.cfg["obs_groups"]
     if checkpoint is not None:

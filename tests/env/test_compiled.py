@@ -3,6 +3,7 @@
 import torch
 
 import multipick
+from multipick.training.agent_rows import AgentRowsEnv
 
 
 def test_compiled_step_matches_eager_step():
@@ -19,6 +20,13 @@ def test_compiled_step_matches_eager_step():
             assert torch.allclose(a[0][agent], b[0][agent], atol=1e-4)
             assert torch.allclose(a[1][agent], b[1][agent], atol=1e-4)
             assert torch.equal(a[2][agent], b[2][agent]) and torch.equal(a[3][agent], b[3][agent])
+        assert torch.allclose(eager.critic_state(), fused.critic_state(), atol=1e-4)
         resets += int(a[2]["picker"].sum() + a[3]["picker"].sum())
     assert resets > 0  # compiled resets were exercised too
     assert torch.allclose(eager.world.stem_point, fused.world.stem_point, atol=1e-5)
+
+    # The training rows (written by one compiled kernel for compiled worlds)
+    rows_eager, rows_fused = AgentRowsEnv(eager).get_observations(), AgentRowsEnv(fused).get_observations()
+    for group in ("policy", "critic"):
+        assert rows_fused[group].shape == rows_eager[group].shape
+        assert torch.allclose(rows_eager[group], rows_fused[group], atol=1e-4)

@@ -218,3 +218,23 @@ def test_a_run_replays_the_scenes_its_worlds_fail(tiny_config):
     # The untrained picker fails every 8-step episode, so a world's stream advances once in three episodes
     assert streams["replay_failed"] == 2 and summary["history"][-1]["success_rate"] == 0.0
     assert 3 * advanced <= episodes < 3 * (advanced + config.envs_per_worker) and advanced > 0
+
+
+@pytest.mark.parametrize("bfloat16", [True, False])
+def test_the_rollout_runs_its_network_passes_in_the_precision_asked_for(tiny_config, monkeypatch, bfloat16):
+    from rsl_rl.algorithms import PPO
+
+    seen = []
+    original = PPO.act
+
+    def act(self, obs):
+        actions = original(self, obs)
+        seen.append((torch.is_autocast_enabled("cpu"), self.transition.values.dtype, self.storage.values.dtype))
+        return actions
+
+    monkeypatch.setattr(PPO, "act", act)
+    summary = run_training(tiny_config(rollout_bfloat16=bfloat16), quiet=True)
+    expected = torch.bfloat16 if bfloat16 else torch.float32
+    assert len(seen) == 2 * 8  # two iterations of eight steps
+    assert all(enabled == bfloat16 and values == expected and stored == torch.float32 for enabled, values, stored in seen)
+    assert all(torch.isfinite(torch.tensor(list(record["losses"].values()))).all() for record in summary["history"])
