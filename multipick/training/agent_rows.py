@@ -120,28 +120,33 @@ class EpisodeTotals:
     def add(self, infos: dict) -> dict[str, torch.Tensor]:
         """Adds the episodes ending this step; returns their per-episode values for rsl-rl's logger."""
         first = infos[self.agents[0]]["episode"]
-        done = first["done"]
+        ended = first["done"].nonzero().squeeze(1)  # (E,) the worlds whose episode ends now, found once
+
+        def of_ended(values: torch.Tensor) -> torch.Tensor:
+            return values.index_select(0, ended)
+
         log = {
-            "Episode/success": first["success"][done].float(),
-            "Episode/collision": first["collided"][done].float(),
-            "Episode/steps": first["steps"][done].float(),
-            "Episode/bunches_placed": first["bunches_placed"][done].float(),
+            "Episode/success": of_ended(first["success"]).float(),
+            "Episode/collision": of_ended(first["collided"]).float(),
+            "Episode/steps": of_ended(first["steps"]).float(),
+            "Episode/bunches_placed": of_ended(first["bunches_placed"]).float(),
         }
         returns, term_sums = [], []
         for agent in self.agents:
             episode = infos[agent]["episode"]
             total = torch.zeros_like(log["Episode/success"])
             for term in REWARD_TERMS:
-                value = episode[term][done]
+                value = of_ended(episode[term])
                 log[f"Reward/{agent}/{term}"] = value
                 total = total + value
                 term_sums.append(value.sum())
             log[f"Reward/{agent}/total"] = total
-            log[f"Episode/{agent}_path_length"] = episode["path_length"][done]
+            log[f"Episode/{agent}_path_length"] = of_ended(episode["path_length"])
             returns.append(total.sum())
         counts = torch.stack(
-            [done.sum(), log["Episode/success"].sum(), log["Episode/collision"].sum(), log["Episode/steps"].sum(),
-             log["Episode/bunches_placed"].sum(), *returns, *term_sums]
+            [log["Episode/success"].new_tensor(ended.numel()), log["Episode/success"].sum(),
+             log["Episode/collision"].sum(), log["Episode/steps"].sum(), log["Episode/bunches_placed"].sum(),
+             *returns, *term_sums]
         ).to(torch.float64)  # fmt: skip
         self.totals += counts
         return log

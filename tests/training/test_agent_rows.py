@@ -1,10 +1,11 @@
 """The rsl-rl adapter: one row per (world, agent), a role input, a critic group, time-outs, episode logs."""
 
+import pytest
 import torch
 
 import multipick
 from multipick.env.vec_env import REWARD_TERMS
-from multipick.training.agent_rows import AgentRowsEnv
+from multipick.training.agent_rows import AgentRowsEnv, EpisodeTotals
 
 
 def make(task="dual", worlds=3, **overrides):
@@ -60,3 +61,18 @@ def test_time_outs_mark_truncated_worlds_and_episode_log_counts_them():
     assert torch.allclose(totals[5], log["Reward/picker/total"].sum().double())
     assert torch.allclose(totals[6:11], torch.stack([log[f"Reward/picker/{t}"].sum() for t in REWARD_TERMS]).double())
     assert env.episode_totals.pop().abs().sum() == 0  # cleared
+
+
+def test_episode_log_holds_only_the_worlds_whose_episode_ends():
+    totals = EpisodeTotals(("picker", "collector"), torch.device("cpu"))
+    done = torch.tensor([True, False, True, False, False])
+    values = torch.arange(5, dtype=torch.float32)
+    episode = {"done": done, "success": done & (values < 1), "collided": done & (values > 1), "steps": values * 10,
+               "bunches_placed": values, "path_length": values / 10, **{term: values + t for t, term in enumerate(REWARD_TERMS)}}  # fmt: skip
+    log = totals.add({"picker": {"episode": episode}, "collector": {"episode": episode}})
+    assert log["Episode/steps"].tolist() == [0.0, 20.0]
+    assert log["Episode/success"].tolist() == [1.0, 0.0] and log["Episode/collision"].tolist() == [0.0, 1.0]
+    assert log["Episode/collector_path_length"].tolist() == pytest.approx([0.0, 0.2])
+    assert log["Reward/picker/total"].tolist() == [sum(range(len(REWARD_TERMS))), sum(2 + t for t in range(len(REWARD_TERMS)))]
+    counts = totals.pop()
+    assert counts[:5].tolist() == [2.0, 1.0, 1.0, 20.0, 2.0]  # episodes, successes, collisions, steps, bunches
