@@ -82,8 +82,8 @@ class TrainConfig:
     """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
     mixed_precision: bool = True
     """Run the update's network passes in bfloat16 (rsl-rl's autocast); the losses and optimiser stay float32."""
-    rollout_bfloat16: bool = True
-    """Run the rollout's policy and value passes in bfloat16 too (autocast), as the update sees them; the worlds stay float32."""
+    rollout_bfloat16: bool = False
+    """Run the rollout's policy and value passes in bfloat16 too (autocast): about twice as fast on CPUs with bfloat16 units, but pick trained with it reached 98.7 % against 99.3 % (one run each); off by default."""
     save_interval: int = 10
     """Iterations between checkpoints (one is always written at the end)."""
     validation_episodes: int | None = None
