@@ -187,8 +187,7 @@ def method_actor(
         worlds still running, ``act(observations, env_ids)``) and a list of :class:`PlannedPath`.
     """
     if method in POLICY_METHODS:
-        act = lambda obs, env_ids=None: policy(obs)  # noqa: E731
-        return (act if method == "policy" else SafetyShield(env, act, shield)), []
+        return (policy if method == "policy" else SafetyShield(env, policy, shield)), []
     if method == "apf":
         config = apf or PotentialFieldConfig()
         if avoid_flexible is not None:

@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     # Each actor decides for the observation rows it is given (the worlds env_ids; None: all)
     if policy is not None:
         policy.check_env(env)
-        act = lambda obs, env_ids=None: policy(obs)  # noqa: E731
+        act = policy
     elif args.scripted:
         controller = ScriptedController(env)
         act = lambda obs, env_ids=None: {  # noqa: E731

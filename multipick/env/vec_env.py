@@ -291,17 +291,19 @@ class VecEnv:
         """The global state ``(B, Dc)`` for a centralised critic."""
         return self._critic_state()
 
+    def _task_features(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The current targets ``(B, A, 3)``, phases ``(B, A)`` and task progress ``(B, 2)``."""
+        targets = self.targets
+        return targets, self.task.phase(self.world, targets), self.task.progress(self.world)
+
     def _observe_now(self) -> torch.Tensor:
         """Every agent's observation ``(B, A, D)`` in the current state."""
-        targets = self.targets
-        phase = self.task.phase(self.world, targets)
-        progress = self.task.progress(self.world)
+        targets, phase, progress = self._task_features()
         return self.observer.agent_observations(targets, self.best_distance, phase, progress, self.steps, self.last_action)
 
     def _critic_state_now(self) -> torch.Tensor:
         """The critic's global state ``(B, Dc)`` in the current state."""
-        targets = self.targets
-        phase, progress = self.task.phase(self.world, targets), self.task.progress(self.world)
+        targets, phase, progress = self._task_features()
         return self.observer.critic_state(targets, self.best_distance, phase, progress, self.steps)
 
     def _episode_stats(self, done: torch.Tensor, success: torch.Tensor, collided: torch.Tensor) -> dict:

@@ -121,8 +121,12 @@ class Policy:
             )
 
     @torch.inference_mode()
-    def __call__(self, observations: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Deterministic actions ``(B, n_joints)`` per agent for observations ``(B, D)`` per agent."""
+    def __call__(self, observations: dict[str, torch.Tensor], env_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Deterministic actions ``(m, n_joints)`` per agent for observation rows ``(m, D)`` per agent.
+
+        ``env_ids`` ``(m,)``, the worlds the rows belong to (an actor's contract in ``run_episodes``),
+        changes nothing: each row's action depends on its own observation only.
+        """
         if set(observations) != set(self.agents):
             raise ValueError(f"the policy was trained for agents {self.agents}, got {tuple(observations)}")
         observations = {agent: value.to(self.device) for agent, value in observations.items()}
