@@ -78,6 +78,10 @@ class VecEnv:
         self.step_observers: list = []
         self.replay_failed = 0  # times a world plays a scene it failed again (see replay_failed_scenes)
         self.scene_replays = torch.zeros(B, dtype=torch.int64, device=dev)  # (B,) times the current scene came again
+        self.collision_share = 1.0  # share of k_obs a contact of an episode starting now pays (see scale_collisions)
+        self.episode_collision_share = torch.ones(B, 1, device=dev)  # (B, 1) the share of each world's episode
+        self.contacts_forgiven = 0  # contacts a training episode survives (see forgive_contacts)
+        self.episode_contacts = torch.zeros(B, dtype=torch.int64, device=dev)  # (B,) contacts forgiven this episode
         self.task.reset_idx(self.world, torch.arange(B, device=dev))
         self.targets = self._task_targets(self.world)  # (B, A, 3) each agent's current target
         self._restart_targets(torch.ones(B, A, dtype=torch.bool, device=dev))
@@ -149,6 +153,29 @@ class VecEnv:
         self.replay_failed = int(times)
         self.scene_replays.zero_()
 
+    def forgive_contacts(self, times: int) -> None:
+        """From now on an episode survives its first ``times`` contacts: each still pays ``k_obs``,
+        but the move that touched is undone (the arms stand where they stood, which touched
+        nothing) and the episode goes on; the next contact ends it. Such an episode is never a
+        success, and its statistics count it as collided. For training: a policy learns what a
+        blocked move costs and what to do next, as behind the safety shield. 0 (the default) ends
+        an episode at its first contact, as every evaluation does.
+
+        Raises:
+            ValueError: for a negative ``times``.
+        """
+        check_range("forgive_contacts", times, 0)
+        self.contacts_forgiven = int(times)
+        self.episode_contacts.zero_()
+
+    def scale_collisions(self, share: float, restart: bool = False) -> None:
+        """A contact in the episodes that start from now on pays ``share`` × ``k_obs`` (a training
+        ramp; 1, the default, pays all of it); with ``restart`` the episodes under way pay it too."""
+        check_range("collision share", share, 0.0, 1.0)
+        self.collision_share = float(share)
+        if restart:
+            self.episode_collision_share.fill_(self.collision_share)
+
     def _replays(self, env_ids: torch.Tensor, success: torch.Tensor) -> torch.Tensor | None:
         """Which of the worlds ``env_ids`` ``(m,)`` ending now play their scene again, ``(m,)`` bool
         (None when failed scenes are not replayed); ``success`` ``(m,)`` is how their episode ended."""
@@ -178,6 +205,8 @@ class VecEnv:
         self.last_action[env_ids] = 0.0
         self.episode_terms[env_ids] = 0.0
         self.path_length[env_ids] = 0.0
+        self.episode_contacts[env_ids] = 0
+        self.episode_collision_share[env_ids] = self.collision_share
         changed = torch.zeros(self.num_envs, len(self.agents), dtype=torch.bool, device=self.device)
         changed[env_ids] = True
         self.targets = self._task_targets(self.world)
@@ -207,6 +236,7 @@ class VecEnv:
         action = self._checked_actions(actions).clamp(-1.0, 1.0)  # (B, A, n)
 
         # Move, remembering the contact geometry the action was chosen in
+        geometry_before = world.geometry()
         capsules_before = world.link_capsules
         param_before = world.closest_param
         tool_before = world.tool_point
@@ -225,6 +255,7 @@ class VecEnv:
             world.link_radii,
             world.obstacles.centre,
             world.obstacle_support,
+            tool_before,
             world.tool_point,
             targets,
             self.best_distance,
@@ -234,23 +265,28 @@ class VecEnv:
         )
         touching, penetration = world.contacts()  # (B, A) each
         collided = touching.any(dim=-1, keepdim=True).expand_as(touching)  # a contact ends it for every agent
-        collision = terms.collision(collided if cfg.collision_paid_by == "team" else touching, penetration, cfg.k_obs, cfg.k_flex)
-        self.target_reached = self.target_reached | within
+        collision = terms.collision(
+            collided if cfg.collision_paid_by == "team" else touching, penetration, cfg.k_obs * self.episode_collision_share, cfg.k_flex
+        )
+        self.target_reached = self.target_reached | (within & ~collided)
         events = self.task.advance(world, within & ~collided)
+        crashed = collided[:, 0]
+        if self.contacts_forgiven:
+            crashed = self._forgive(crashed, geometry_before, tool_before)
         step_terms = torch.stack((goal, obstacle, time, collision, events.team), dim=-1)  # (B, A, T)
         reward = step_terms.sum(dim=-1)
         self.episode_terms += step_terms
         self.last_action = action
 
         # Episode ends
-        crashed = collided[:, 0]
-        success = events.success & ~crashed
-        terminated = success | crashed | events.failed
+        completed = events.success & ~crashed
+        success = completed & (self.episode_contacts == 0)  # a forgiven contact is no success
+        terminated = completed | crashed | events.failed
         truncated = (self.steps >= self.config.max_steps) & ~terminated
         done = terminated | truncated
         episode = None
         if bool(done.any()):
-            episode = self._episode_stats(done, success, crashed)
+            episode = self._episode_stats(done, success, crashed | (self.episode_contacts > 0))
         self.targets = self._task_targets(world)
         self._restart_targets((self.targets != targets).any(dim=-1))
         for observer in self.step_observers:
@@ -264,6 +300,17 @@ class VecEnv:
         terminations = {agent: terminated for agent in self.agents}
         truncations = {agent: truncated for agent in self.agents}
         return observations, rewards, terminations, truncations, self._infos(step_terms, episode)
+
+    def _forgive(self, crashed: torch.Tensor, geometry_before: tuple, tool_before: torch.Tensor) -> torch.Tensor:
+        """Undoes the move of the worlds ``crashed`` ``(B,)`` whose episode survives this contact
+        (see :meth:`forgive_contacts`); returns the worlds whose episode it ends, ``(B,)``."""
+        forgiven = crashed & (self.episode_contacts < self.contacts_forgiven)
+        ids = forgiven.nonzero().squeeze(-1)
+        if ids.numel() > 0:
+            self.episode_contacts[ids] += 1
+            self.path_length[ids] -= (self.world.tool_point[ids] - tool_before[ids]).norm(dim=-1)
+            self.world.undo_move(ids, geometry_before)
+        return crashed & ~forgiven
 
     def _checked_actions(self, actions: dict[str, torch.Tensor]) -> torch.Tensor:
         """The actions as one ``(B, A, n)`` float32 tensor, rejected when malformed."""

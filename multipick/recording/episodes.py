@@ -32,6 +32,10 @@ class RecordedEpisode:
     """Training iteration in which the episode started (None outside training)."""
     obstacle_limit: int | None
     """Obstacle slots solid in the episode under a training curriculum (None: every slot)."""
+    contacts_forgiven: int
+    """Contacts the episode was to survive in training (``VecEnv.forgive_contacts``; 0: none)."""
+    collision_share: float
+    """Share of ``k_obs`` a contact of the episode paid under a training ramp (1: all of it)."""
     joint_points: np.ndarray
     """``(T + 1, A, n + 1, 3)`` every joint origin and the tool point."""
     link_capsules: np.ndarray
@@ -187,6 +191,8 @@ class EpisodeRecorder:
             "first_step": self.steps_before + self.steps_seen - 1,
             "iteration": self.iteration(),
             "obstacle_limit": None if solid is None else int(solid.sum()),
+            "contacts_forgiven": env.contacts_forgiven,
+            "collision_share": float(env.episode_collision_share[world]),
             "stem_point": w.stem_point[world].cpu().numpy(),
             "hold_point": w.hold_point[world].cpu().numpy(),
             "cell_point": w.cell_point[w.bunch_cell[world]].cpu().numpy() if w.collector is not None else np.zeros((N, 3), np.float32),

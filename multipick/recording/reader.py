@@ -49,6 +49,10 @@ class EpisodeRecord:
     """Training iteration it started in (None outside training)."""
     obstacle_limit: int | None
     """Obstacle slots solid in it under a training curriculum (None: every slot)."""
+    contacts_forgiven: int
+    """Contacts it was to survive in training (0: none)."""
+    collision_share: float
+    """Share of ``k_obs`` its contacts paid under a training ramp (1: all of it)."""
     first_step: int
     """``step`` value of its frame 0."""
     reward_terms: np.ndarray
@@ -217,12 +221,16 @@ def _episode(path: Path, table, columns: list[str], root: str, number: int, row,
         raise IncompleteEpisode("no outcome at its last step")
     iteration = row.get(f"{root}/episode:iteration")
     limit = row.get(f"{root}/episode:obstacle_limit")
+    forgiven = row.get(f"{root}/episode:contacts_forgiven")
+    share = row.get(f"{root}/episode:collision_share")
     return EpisodeRecord(
         file=path, root=root, number=number, source=source, world=int(_value(row[f"{root}/episode:world"])),
         world_seed=int(_value(row[f"{root}/episode:world_seed"])),
         stream_episode=int(_value(row[f"{root}/episode:stream_episode"])),
         iteration=None if iteration is None or _missing(iteration) else int(_value(iteration)),
         obstacle_limit=None if limit is None or _missing(limit) else int(_value(limit)),
+        contacts_forgiven=0 if forgiven is None or _missing(forgiven) else int(_value(forgiven)),
+        collision_share=1.0 if share is None or _missing(share) else float(_value(share)),
         first_step=first, reward_terms=terms, actions=np.stack(actions, axis=1), result=result,
     )  # fmt: skip
 

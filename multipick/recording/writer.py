@@ -111,6 +111,10 @@ class RecordingWriter:
                 "steps": T}  # fmt: skip
         if episode.obstacle_limit is not None:
             meta["obstacle_limit"] = episode.obstacle_limit
+        if episode.contacts_forgiven:
+            meta["contacts_forgiven"] = episode.contacts_forgiven
+        if episode.collision_share != 1.0:
+            meta["collision_share"] = episode.collision_share
         if episode.iteration is not None:
             meta["iteration"] = episode.iteration
             self.stream.set_time(ITERATION, sequence=episode.iteration)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from multipick.configuration import check_choice, check_range
 
 OBSTACLE_REWARDS = ("directional", "apf")
+GUIDANCE_REWARDS = ("best", "progress")
 COLLISION_PAYERS = ("team", "contact")
 
 
@@ -20,6 +21,8 @@ class RewardConfig:
     """Guidance weight per metre of progress against the best distance so far."""
     k2: float = 10.0
     """Guidance reward for reaching the target."""
+    guidance: str = "best"
+    """Guidance term: 'best' (SPEC: ``k1`` × the gap to the best distance so far, every step) or 'progress' (``k1`` × the step's own progress: a potential, so a detour pays back)."""
     obstacle_reward: str = "directional"
     """Obstacle term: 'directional' (the paper's) or 'apf' (classic potential field, the ablation)."""
     k_r: float = 0.002
@@ -48,6 +51,7 @@ class RewardConfig:
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
         check_choice("obstacle_reward", self.obstacle_reward, OBSTACLE_REWARDS)
+        check_choice("guidance", self.guidance, GUIDANCE_REWARDS)
         check_choice("collision_paid_by", self.collision_paid_by, COLLISION_PAYERS)
         check_range("tol", self.tol, 0.0, open_low=True)
         check_range("rho", self.rho, 0.0, open_low=True)

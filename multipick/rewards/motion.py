@@ -21,6 +21,7 @@ def motion_terms(
     link_radii: torch.Tensor,
     obstacle_centre: torch.Tensor,
     obstacle_support: torch.Tensor,
+    tool_before: torch.Tensor,
     tool_after: torch.Tensor,
     targets: torch.Tensor,
     best_distance: torch.Tensor,
@@ -40,6 +41,7 @@ def motion_terms(
         link_radii: ``(A, L)``.
         obstacle_centre: ``(B, K, 3)``.
         obstacle_support: Obstacle half-widths along the world axes, ``(B, K, 3)``.
+        tool_before: Tool points before the move, ``(B, A, 3)``.
         tool_after: Tool points after the move, ``(B, A, 3)``.
         targets: Current targets, ``(B, A, 3)``.
         best_distance: ``D_min`` before the move, ``(B, A)``.
@@ -52,6 +54,9 @@ def motion_terms(
     """
     distance = (targets - tool_after).norm(dim=-1)
     goal, new_best, within = terms.guidance(distance, best_distance, target_reached, config.tol, config.k1, config.k2)
+    if config.guidance == "progress":
+        distance_before = (targets - tool_before).norm(dim=-1)
+        goal, within = terms.guidance_progress(distance, distance_before, target_reached, config.tol, config.k1, config.k2)
     if config.obstacle_reward == "directional":
         point_before, point_after = closest_points(capsules_before, capsules_after, closest_param_before)
         obstacle = terms.obstacle_directional(

@@ -42,6 +42,34 @@ def guidance(
     return reward, torch.minimum(best_distance, distance), within
 
 
+def guidance_progress(
+    distance: torch.Tensor,
+    distance_before: torch.Tensor,
+    reached_before: torch.Tensor,
+    tol: float,
+    k1: float,
+    k2: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Target attraction as a potential: the step's own progress, ``k2`` on reaching the target.
+
+    ``k1 (D_t−1 − D_t)`` while ``D_t > tol``: the terms of a way to the target sum to ``k1`` times
+    the distance gained, whatever the way, so a detour round an obstacle costs only the steps it
+    takes (the ``best`` form charges every step spent behind the best distance, however long).
+
+    Args:
+        distance: ``D_t``, tool-to-target distance after the step, ``(B, A)``.
+        distance_before: ``D_t−1``, the same target's distance before the step, ``(B, A)``.
+        reached_before: Whether ``k2`` was already paid for this target, ``(B, A)`` bool.
+        tol, k1, k2: As :func:`guidance`.
+
+    Returns:
+        ``(reward, within)``, each ``(B, A)``.
+    """
+    within = distance <= tol
+    reached = torch.where(reached_before, torch.zeros_like(distance), torch.full_like(distance, k2))
+    return torch.where(within, reached, k1 * (distance_before - distance)), within
+
+
 # ---------------------------------------------------------------------- obstacles
 def obstacle_directional(
     closest_before: torch.Tensor,
@@ -115,16 +143,18 @@ def obstacle_apf(
 
 
 # ---------------------------------------------------------------------- collisions
-def collision(collided: torch.Tensor, flexible_penetration: torch.Tensor, k_obs: float, k_flex: float) -> torch.Tensor:
+def collision(
+    collided: torch.Tensor, flexible_penetration: torch.Tensor, k_obs: float | torch.Tensor, k_flex: float
+) -> torch.Tensor:
     """``k_obs`` on a terminal contact, plus ``k_flex ·`` penetration into flexible obstacles.
 
     Args:
         collided: Terminal contact this step (rigid obstacle, other arm, ground), ``(B, A)`` bool.
         flexible_penetration: Summed penetration depth into flexible obstacles (m), ``(B, A)``.
+        k_obs: One value, or one per world ``(B, 1)`` (a training ramp).
     """
-    return torch.where(collided, torch.full_like(flexible_penetration, k_obs), torch.zeros_like(flexible_penetration)) + (
-        k_flex * flexible_penetration
-    )
+    k_obs = torch.as_tensor(k_obs, dtype=flexible_penetration.dtype, device=flexible_penetration.device)
+    return torch.where(collided, k_obs, 0.0) + k_flex * flexible_penetration
 
 
 # ---------------------------------------------------------------------- time

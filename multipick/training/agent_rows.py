@@ -63,6 +63,10 @@ class AgentRowsEnv(RslVecEnv):
             self.env.reset()
             self._observations = self._collect_observations(self.env.observations())
 
+    def scale_collisions(self, share: float, restart: bool = False) -> None:
+        """A contact in the episodes that start from now on pays ``share`` × ``k_obs`` (see :meth:`VecEnv.scale_collisions`)."""
+        self.env.scale_collisions(share, restart)
+
     def get_observations(self) -> TensorDict:
         """The current observation groups."""
         return self._observations

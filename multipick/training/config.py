@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from multipick.configuration import check_choice, check_range
+from multipick.training.collision_ramp import CollisionRamp
 from multipick.training.curriculum import ObstacleCurriculum
 from multipick.training.noise import ActionNoiseBound
 
@@ -78,6 +79,12 @@ class TrainConfig:
     """Training success rate at which the obstacle curriculum adds a slot."""
     replay_failed: int = 0
     """Times a training world plays a scene it failed (collision, failure, time-out) again, in a row, before it draws a new one: hard scenes come back more often; 0: a new scene every episode."""
+    collision_ramp_iterations: int = 0
+    """Iterations over which a training contact's ``k_obs`` rises from ``collision_ramp_start`` × its value to all of it; 0: all of it from the start."""
+    collision_ramp_start: float = 0.1
+    """Share of ``k_obs`` a training contact pays at iteration 0 when ``collision_ramp_iterations`` is set."""
+    forgive_contacts: int = 0
+    """Contacts a training episode survives: each pays ``k_obs`` and is undone, and the episode goes on (validation, ``evaluate``: none)."""
     clipped_value_loss: bool = True
     """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
     mixed_precision: bool = True
@@ -111,6 +118,9 @@ class TrainConfig:
         if self.validation_episodes is not None:
             check_range("validation_episodes", self.validation_episodes, 0)
         check_range("replay_failed", self.replay_failed, 0)
+        check_range("forgive_contacts", self.forgive_contacts, 0)
+        check_range("collision_ramp_iterations", self.collision_ramp_iterations, 0)
+        check_range("collision_ramp_start", self.collision_ramp_start, 0.0, 1.0)
         check_range("record_every", self.record_every, 0)
         check_range("record_worlds", self.record_worlds, 1)
         check_range("learning_rate", self.learning_rate, 0.0, open_low=True)
@@ -151,6 +161,12 @@ class TrainConfig:
         if self.max_std is None:
             return None
         return ActionNoiseBound(self.max_std, self.final_std, self.std_decay_iterations)
+
+    def collision_ramp(self) -> CollisionRamp | None:
+        """The ramp on the training contacts' ``k_obs``, None without ``collision_ramp_iterations``."""
+        if not self.collision_ramp_iterations:
+            return None
+        return CollisionRamp(self.collision_ramp_start, self.collision_ramp_iterations)
 
     def obstacle_curriculum(self, num_obstacles: int, max_steps: int) -> ObstacleCurriculum | None:
         """The obstacle curriculum of a task with ``num_obstacles`` slots and ``max_steps``-step episodes,

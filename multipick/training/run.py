@@ -67,6 +67,7 @@ def run_training(
         compile=config.compile_env, **config.overrides,
     )  # fmt: skip
     vec.replay_failed_scenes(config.replay_failed)
+    vec.forgive_contacts(config.forgive_contacts)
     env = AgentRowsEnv(vec)
     curriculum = config.obstacle_curriculum(vec.world.scene.num_obstacles, vec.config.max_steps)
     train_cfg = config.rsl_rl()
@@ -93,7 +94,7 @@ def run_training(
             validation.best_success = read_checkpoint(best)["infos"].get("validation", {}).get("success_rate", -1.0)
     runner = MultipickRunner(
         env, train_cfg, workers, str(run_dir), device, run_info, validation, config.noise_bound(), curriculum,
-        rollout_bfloat16=config.rollout_bfloat16,
+        rollout_bfloat16=config.rollout_bfloat16, collision_ramp=config.collision_ramp(),
     )
     run_info["rsl_rl"]["obs_groups"] = runner.cfg["obs_groups"]
     if checkpoint is not None:

@@ -22,6 +22,7 @@ from rsl_rl.runners import OnPolicyRunner
 from multipick.files import atomic_save
 from multipick.training.agent_rows import AgentRowsEnv
 from multipick.training.checkpoint import BEST_CHECKPOINT, read_checkpoint
+from multipick.training.collision_ramp import CollisionRamp
 from multipick.training.curriculum import ObstacleCurriculum
 from multipick.training.noise import ActionNoiseBound
 from multipick.training.progress import Progress, StopRequest, iteration_stats
@@ -54,17 +55,20 @@ class MultipickRunner(OnPolicyRunner):
         noise_bound: The bound on the action noise at every iteration, or None for none.
         curriculum: The obstacle curriculum of the training episodes, or None for full scenes throughout.
         rollout_bfloat16: Run the rollout's policy and value passes under bfloat16 autocast.
+        collision_ramp: The share of ``k_obs`` a training contact pays at every iteration, or None for all of it.
     """
 
     def __init__(
         self, env: AgentRowsEnv, train_cfg: dict, workers: Workers, log_dir: str, device: str, run_info: dict,
         validation: Validation | None = None, noise_bound: ActionNoiseBound | None = None,
         curriculum: ObstacleCurriculum | None = None, rollout_bfloat16: bool = False,
+        collision_ramp: CollisionRamp | None = None,
     ):  # fmt: skip
         self.workers = workers
         self.rollout_bfloat16 = rollout_bfloat16
         self.noise_bound = noise_bound
         self.curriculum = curriculum
+        self.collision_ramp = collision_ramp
         self.run_info = run_info
         self.validation = validation
         self.validations: list[dict] = []
@@ -159,6 +163,10 @@ class MultipickRunner(OnPolicyRunner):
                 std_bound = None
                 if self.noise_bound is not None:
                     std_bound = self.noise_bound.apply(alg.actor.distribution, self.current_learning_iteration)
+                collision_share = None
+                if self.collision_ramp is not None:
+                    collision_share = self.collision_ramp.at(self.current_learning_iteration)
+                    env.scale_collisions(collision_share, restart=self.current_learning_iteration == first)
                 tic = time.monotonic()
                 with torch.inference_mode():
                     for _ in range(cfg["num_steps_per_env"]):
@@ -203,6 +211,8 @@ class MultipickRunner(OnPolicyRunner):
                           "losses": dict(losses), "learning_rate": alg.learning_rate}  # fmt: skip
                 if std_bound is not None:
                     record["max_std"] = std_bound
+                if collision_share is not None:
+                    record["collision_share"] = collision_share
                 if self.curriculum is not None:  # the limit new episodes had in this iteration
                     record["obstacle_limit"] = self.curriculum.limit
                     if self.curriculum.update(stats["success_rate"]):

@@ -414,6 +414,17 @@ class World:
         for name, value in zip(self._GEOMETRY, geometry):
             setattr(self, name, value)
 
+    def geometry(self) -> tuple[torch.Tensor, ...]:
+        """The arms' current configuration and contact geometry, in the order of :attr:`_GEOMETRY`
+        (the tensors themselves: :meth:`move` replaces them, so they keep this state after it)."""
+        return tuple(getattr(self, name) for name in self._GEOMETRY)
+
+    def undo_move(self, env_ids: torch.Tensor, before: tuple[torch.Tensor, ...]) -> None:
+        """Puts the arms of the given worlds back where they stood in ``before`` (a :meth:`geometry`
+        taken before the last :meth:`move`), with that pose's contacts."""
+        for name, value in zip(self._GEOMETRY, before):
+            getattr(self, name)[env_ids] = value[env_ids]
+
     def moved_q(self, actions: torch.Tensor, q: torch.Tensor | None = None) -> torch.Tensor:
         """The joint angles that :meth:`move` would reach: ``q + actions × step``, inside joint limits.
 

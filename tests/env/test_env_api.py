@@ -200,3 +200,74 @@ def test_a_failed_scene_comes_back_up_to_replay_failed_times_in_a_row():
     assert played_again > 20 and new_after_two > 5
     with pytest.raises(ValueError, match="replay_failed=-1 is out of range"):
         env.replay_failed_scenes(-1)
+
+
+def test_a_forgiven_contact_pays_k_obs_undoes_the_move_and_the_next_one_ends_the_episode():
+    env = multipick.make_vec_env("pick", num_envs=64, seed=5, max_steps=200)
+    env.forgive_contacts(2)
+    k_obs = env.config.rewards.k_obs
+    generator = torch.Generator().manual_seed(0)
+    direction = torch.rand(64, env.action_dim, generator=generator) * 2 - 1  # each world keeps pushing one way
+    contacts = torch.zeros(64, dtype=torch.long)
+    forgiven = ended_by_contact = 0
+    for _ in range(200):
+        q_before = env.world.q.clone()
+        _, rewards, terminations, _, infos = env.step({"picker": direction})
+        touched = infos["picker"]["reward_terms"]["collision"] == k_obs  # (B,)
+        for w in touched.nonzero().flatten().tolist():
+            contacts[w] += 1
+            if contacts[w] <= 2:  # forgiven: the arm stands where it stood, touching nothing, and plays on
+                forgiven += 1
+                assert not bool(terminations["picker"][w])
+                assert torch.equal(env.world.q[w], q_before[w]) and not bool(env.world.rigid_contact[w].any())
+            else:
+                ended_by_contact += 1
+                assert bool(terminations["picker"][w])
+                episode = infos["picker"]["episode"]
+                assert bool(episode["collided"][w]) and not bool(episode["success"][w])
+                contacts[w] = 0
+        episode = infos["picker"].get("episode")
+        if episode is not None:  # an episode that ended otherwise starts its count afresh
+            for w in episode["done"].nonzero().flatten().tolist():
+                if bool(episode["success"][w]):
+                    assert contacts[w] == 0  # a forgiven contact is no success
+                contacts[w] = 0
+    assert forgiven > 20 and ended_by_contact > 5
+    with pytest.raises(ValueError, match="forgive_contacts=-1 is out of range"):
+        env.forgive_contacts(-1)
+
+
+def test_without_forgiven_contacts_the_first_contact_ends_the_episode():
+    env = multipick.make_vec_env("pick", num_envs=64, seed=5, max_steps=200)
+    direction = torch.rand(64, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    ended = 0
+    for _ in range(100):
+        _, _, terminations, _, infos = env.step({"picker": direction})
+        touched = infos["picker"]["reward_terms"]["collision"] < 0
+        assert bool(terminations["picker"][touched].all())
+        ended += int(touched.sum())
+    assert ended > 5
+
+
+def test_a_contact_pays_the_share_of_k_obs_its_episode_started_with():
+    env = multipick.make_vec_env("pick", num_envs=64, seed=5, max_steps=200)
+    k_obs = env.config.rewards.k_obs
+    env.scale_collisions(0.25, restart=True)  # the episodes under way too
+    share = torch.full((64,), 0.25)  # the share each world's current episode started with
+    direction = torch.rand(64, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    paid = {0.25: 0, 0.5: 0}
+    for step in range(120):
+        if step == 10:
+            env.scale_collisions(0.5)  # only the episodes that start from now on
+        _, _, _, _, infos = env.step({"picker": direction})
+        collision = infos["picker"]["reward_terms"]["collision"]
+        touched = collision < 0
+        assert torch.equal(collision[touched], share[touched] * k_obs)
+        for w in touched.nonzero().flatten().tolist():
+            paid[float(share[w])] += 1
+        episode = infos["picker"].get("episode")
+        if episode is not None:
+            share[episode["done"]] = env.collision_share
+    assert paid[0.25] > 5 and paid[0.5] > 5
+    with pytest.raises(ValueError, match="collision share=2.0 is out of range"):
+        env.scale_collisions(2.0)

@@ -131,6 +131,26 @@ def test_an_episode_recorded_under_an_obstacle_limit_re_simulates_under_it(tmp_p
     assert verify_episodes(episodes, make_env)
 
 
+def test_an_episode_recorded_with_forgiven_and_cheaper_contacts_re_simulates_with_them(tmp_path):
+    path = tmp_path / "forgiving.rrd"
+    env = multipick.make_vec_env("pick", num_envs=16, seed=5, max_steps=120)
+    env.forgive_contacts(2)  # as a training run with forgive_contacts and a collision ramp does
+    env.scale_collisions(0.5, restart=True)
+    env.autoreset = False
+    direction = torch.rand(16, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    recording = EpisodeFile(path, {"kind": "play", "task": "pick", "overrides": {"max_steps": 120}})
+    recording.watch(env)
+    run_episodes(env, lambda observations: {"picker": direction})
+    recording.close()
+    episodes = read_episodes([path])
+    assert [(episode.contacts_forgiven, episode.collision_share) for episode in episodes] == [(2, 0.5)] * 16
+    assert sum(int((episode.reward_terms[:, 0, 3] < 0).sum()) for episode in episodes) > 16  # contacts forgiven
+    assert verify_episodes(episodes, make_env) == []
+    for episode in episodes:  # re-simulated with the first contact ending it, they differ
+        episode.contacts_forgiven, episode.collision_share = 0, 1.0
+    assert verify_episodes(episodes, make_env)
+
+
 @pytest.mark.parametrize("limit", [None, 1])
 def test_the_harmless_obstacles_of_a_curriculum_episode_are_drawn_apart(limit):
     env = multipick.make_vec_env("dual", num_envs=4, seed=4, max_steps=20)

@@ -36,6 +36,22 @@ def test_k2_is_paid_once_per_target_and_drifting_out_costs():
     assert within.tolist() == [[True, False]] and best.tolist()[0] == pytest.approx([0.003, 0.003])
 
 
+def test_progress_guidance_pays_each_step_its_own_progress_so_a_detour_pays_back():
+    # A way out and back: 0.2 → 0.25 → 0.2 → 0.1 m; the best form keeps charging while behind 0.2 m
+    way = [0.2, 0.25, 0.22, 0.2, 0.1]
+    paid_progress = paid_best = 0.0
+    best = _t(0.2)
+    for before, after in zip(way, way[1:]):
+        reward, within = terms.guidance_progress(_t(after), _t(before), _not_yet(1), tol=0.01, k1=10.0, k2=7.0)
+        paid_progress += reward.item()
+        reward, best, _ = terms.guidance(_t(after), best, _not_yet(1), tol=0.01, k1=10.0, k2=7.0)
+        paid_best += reward.item()
+    assert paid_progress == pytest.approx(10.0 * (0.2 - 0.1))  # the distance gained, whatever the way
+    assert paid_best == pytest.approx(10.0 * (0.1 - 0.05 - 0.02 - 0.0))
+    reward, within = terms.guidance_progress(_t(0.009, 0.009), _t(0.02, 0.02), torch.tensor([[False, True]]), 0.01, 10.0, 7.0)
+    assert reward.tolist()[0] == pytest.approx([7.0, 0.0]) and within.all()
+
+
 # ---------------------------------------------------------------------- obstacles
 def _link_and_box(box_centre, move):
     """One link along x from (0,0,0) to (0.1,0,0), radius 0.02; an axis-aligned box of half-width 0.02."""

@@ -238,3 +238,46 @@ def test_the_rollout_runs_its_network_passes_in_the_precision_asked_for(tiny_con
     assert len(seen) == 2 * 8  # two iterations of eight steps
     assert all(enabled == bfloat16 and values == expected and stored == torch.float32 for enabled, values, stored in seen)
     assert all(torch.isfinite(torch.tensor(list(record["losses"].values()))).all() for record in summary["history"])
+
+
+def test_a_run_forgives_the_training_contacts_it_is_told_to(tiny_config):
+    seen = {}
+
+    class ContactWatcher:  # how many contacts a training episode survives
+        def __init__(self, vec):
+            self.vec = vec
+
+        def on_iteration(self, record):
+            seen["train"] = self.vec.contacts_forgiven
+
+        def close(self):
+            pass
+
+    watch = lambda config, vec, rank, run_dir, first: ContactWatcher(vec)  # noqa: E731
+    config = tiny_config(iterations=2, forgive_contacts=3)
+    summary = run_training(config, quiet=True, observer_factory=watch)
+    assert seen["train"] == 3 and summary["history"][-1]["iteration"] == 2
+    with pytest.raises(ValueError, match="forgive_contacts=-2 is out of range"):
+        run_training(tiny_config(forgive_contacts=-2, run_name="negative"), quiet=True)
+
+
+def test_a_run_ramps_what_a_training_contact_costs(tiny_config):
+    shares = []
+
+    class ShareWatcher:  # the share of k_obs the training worlds paid in each iteration
+        def __init__(self, vec):
+            self.vec = vec
+
+        def on_iteration(self, record):
+            shares.append((record["collision_share"], self.vec.collision_share))
+
+        def close(self):
+            pass
+
+    watch = lambda config, vec, rank, run_dir, first: ShareWatcher(vec)  # noqa: E731
+    config = tiny_config(iterations=3, collision_ramp_iterations=2, collision_ramp_start=0.2)
+    run_training(config, quiet=True, observer_factory=watch)
+    assert [recorded for recorded, _ in shares] == pytest.approx([0.2, 0.6, 1.0])
+    assert [paid for _, paid in shares] == pytest.approx([0.2, 0.6, 1.0])
+    with pytest.raises(ValueError, match="collision_ramp_start=1.5 is out of range"):
+        run_training(tiny_config(collision_ramp_iterations=5, collision_ramp_start=1.5, run_name="too-much"), quiet=True)
