@@ -65,6 +65,7 @@ def measure_training_run(
         "collect_seconds": collect, "update_seconds": update, "env_steps_per_s": env_steps,
         "agent_steps_per_s": env_steps * agents, "update_share": update / (collect + update),
         "mixed_precision": config["mixed_precision"], "rollout_bfloat16": config.get("rollout_bfloat16", False),
+        "compile_networks": config.get("compile_networks", False),
         "learning_epochs": config["learning_epochs"],
         "mini_batches": config["mini_batches"],
     }  # fmt: skip

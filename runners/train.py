@@ -147,6 +147,8 @@ def build_config(args: argparse.Namespace) -> tuple[TrainConfig, Path | None]:
             config.minutes = args.minutes
         config.overrides = parse_overrides(args.set)
         config.compile_env = not args.eager
+        if args.eager:
+            config.compile_networks = False
         for name, value in training_fields(args.train).items():
             setattr(config, name, value)
         if config.run_name is None:

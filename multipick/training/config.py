@@ -37,6 +37,8 @@ class TrainConfig:
     """Torch device of the worlds and the networks ('cuda' gives each worker ``cuda:<local rank>``)."""
     compile_env: bool = True
     """Fuse the world's step with ``torch.compile``."""
+    compile_networks: bool = True
+    """Run the actor's and critic's rollout and update passes through compiled kernels (``torch.compile``); validation, evaluation and export stay eager."""
     policy: str = "shared"
     """'shared': one policy for every agent, a role input telling them apart; 'per-role': one network per role."""
     steps_per_env: int = 32

@@ -15,10 +15,13 @@ from multipick.training.normalization import FusedNormalization
 
 
 class MultipickMLPModel(MLPModel):
-    """rsl-rl's ``MLPModel`` that reads its input without extra copies.
+    """rsl-rl's ``MLPModel`` that reads its input without extra copies, optionally compiled.
 
     A model fed by one observation group uses that tensor as it is (rsl-rl concatenates even a
     single group, a full copy of every mini-batch), and the normaliser is ``FusedNormalization``.
+    After :meth:`compile_network`, batches of the row counts it names (a training run's rollout and
+    mini-batches) go through one compiled kernel from the raw observation to the network's output:
+    the normalisation, the layers' bias, activation and precision casts fused, forward and backward.
     The outputs, the state dict and the exported policies are those of ``MLPModel``.
 
     Args: those of rsl-rl's ``MLPModel``, passed on unchanged.
@@ -28,6 +31,7 @@ class MultipickMLPModel(MLPModel):
         super().__init__(*args, **kwargs)
         if self.obs_normalization:
             self.obs_normalizer = FusedNormalization(self.obs_dim)
+        self._compiled_network, self._compiled_rows = None, frozenset()
 
     def model_input(self, obs: TensorDict) -> torch.Tensor:
         """The raw observation the model reads ``(N, obs_dim)``: its group, or its groups side by side."""
@@ -35,9 +39,38 @@ class MultipickMLPModel(MLPModel):
             return obs[self.obs_groups[0]]
         return torch.cat([obs[group] for group in self.obs_groups], dim=-1)
 
+    def latent_of(self, x: torch.Tensor) -> torch.Tensor:
+        """The network's input for the raw observation ``x`` ``(N, obs_dim)``: normalised."""
+        return self.obs_normalizer(x)
+
     def get_latent(self, obs: TensorDict, masks=None, hidden_state=None) -> torch.Tensor:
         """The normalised observation ``(N, obs_dim)``."""
-        return self.obs_normalizer(self.model_input(obs))
+        return self.latent_of(self.model_input(obs))
+
+    # ------------------------------------------------------------------ compiled path
+    def compile_network(self, rows: tuple[int, ...]) -> None:
+        """Runs batches of exactly ``rows`` rows through a compiled kernel (``torch.compile``, one
+        shape each, compiled on first use); any other batch, such as validation's, stays eager."""
+        self._compiled_network = torch.compile(self._network, dynamic=False)
+        self._compiled_rows = frozenset(int(r) for r in rows)
+
+    def _network(self, x: torch.Tensor) -> torch.Tensor:
+        """The network's output for the raw observation ``x`` ``(N, obs_dim)``."""
+        return self.mlp(self.latent_of(x))
+
+    def forward(self, obs: TensorDict, masks=None, hidden_state=None, stochastic_output: bool = False) -> torch.Tensor:
+        """rsl-rl's ``MLPModel.forward``, through the compiled kernel where it applies."""
+        if masks is not None:
+            return super().forward(obs, masks, hidden_state, stochastic_output)
+        x = self.model_input(obs)
+        compiled = self._compiled_network is not None and x.shape[0] in self._compiled_rows
+        mlp_output = self._compiled_network(x) if compiled else self._network(x)
+        if self.distribution is not None:
+            if stochastic_output:
+                self.distribution.update(mlp_output)
+                return self.distribution.sample()
+            return self.distribution.deterministic_output(mlp_output)
+        return mlp_output
 
     def update_normalization(self, obs: TensorDict) -> None:
         """Learns the normaliser's statistics from a rollout's observations."""
@@ -104,11 +137,10 @@ class PerRoleMLPModel(MultipickMLPModel):
             for network in self.mlp.networks:
                 self.distribution.init_mlp_weights(network)
 
-    def get_latent(self, obs: TensorDict, masks=None, hidden_state=None) -> torch.Tensor:
+    def latent_of(self, x: torch.Tensor) -> torch.Tensor:
         """The normalised observation with the raw one-hot role appended ``(N, D + R)``."""
-        raw = self.model_input(obs)
         start, stop = self.role_columns
-        return torch.cat((self.obs_normalizer(raw), raw[:, start:stop]), dim=-1)
+        return torch.cat((self.obs_normalizer(x), x[:, start:stop]), dim=-1)
 
     def as_jit(self) -> nn.Module:
         """A TorchScript-friendly deterministic copy (raw observation in, actions out)."""

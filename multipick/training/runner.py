@@ -24,6 +24,7 @@ from multipick.training.agent_rows import AgentRowsEnv
 from multipick.training.checkpoint import BEST_CHECKPOINT, read_checkpoint
 from multipick.training.collision_ramp import CollisionRamp
 from multipick.training.curriculum import ObstacleCurriculum
+from multipick.training.models import MultipickMLPModel
 from multipick.training.noise import ActionNoiseBound
 from multipick.training.progress import Progress, StopRequest, iteration_stats
 from multipick.training.storage import RowGatherStorage
@@ -56,13 +57,15 @@ class MultipickRunner(OnPolicyRunner):
         curriculum: The obstacle curriculum of the training episodes, or None for full scenes throughout.
         rollout_bfloat16: Run the rollout's policy and value passes under bfloat16 autocast.
         collision_ramp: The share of ``k_obs`` a training contact pays at every iteration, or None for all of it.
+        compile_networks: Run the actor's and critic's passes over the rollout's rows and over a
+            mini-batch through compiled kernels (``MultipickMLPModel.compile_network``).
     """
 
     def __init__(
         self, env: AgentRowsEnv, train_cfg: dict, workers: Workers, log_dir: str, device: str, run_info: dict,
         validation: Validation | None = None, noise_bound: ActionNoiseBound | None = None,
         curriculum: ObstacleCurriculum | None = None, rollout_bfloat16: bool = False,
-        collision_ramp: CollisionRamp | None = None,
+        collision_ramp: CollisionRamp | None = None, compile_networks: bool = False,
     ):  # fmt: skip
         self.workers = workers
         self.rollout_bfloat16 = rollout_bfloat16
@@ -81,6 +84,16 @@ class MultipickRunner(OnPolicyRunner):
         with self._quiet():
             super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.alg.storage = RowGatherStorage.sharing(self.alg.storage)
+        if compile_networks:
+            self._compile_networks()
+
+    def _compile_networks(self) -> None:
+        """Compiles the actor's and the critic's passes for the rollout's rows and the update's mini-batches."""
+        rows = self.env.num_envs
+        mini_batch = rows * self.cfg["num_steps_per_env"] // self.alg.num_mini_batches
+        for model in (self.alg.actor, self.alg.critic):
+            if isinstance(model, MultipickMLPModel):
+                model.compile_network((rows, mini_batch))
 
     # ------------------------------------------------------------------ distributed set-up
     def _configure_multi_gpu(self) -> None:

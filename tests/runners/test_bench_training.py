@@ -9,6 +9,7 @@ from runners.cli import main
 def test_one_worker_run_reports_collect_update_and_agent_steps():
     row = measure_training_run("pick", workers=1, iterations=1, device="cpu", compile=False, train=["learning_epochs=1"])
     assert (row["learning_epochs"], row["mini_batches"]) == (1, 4)  # the --train field reached the run
+    assert row["compile_networks"] is False  # compile=False is an eager run, networks included
     assert row["iterations_timed"] == 1 and row["workers"] == 1 and row["agents"] == 1
     assert row["collect_seconds"] > 0 and row["update_seconds"] > 0
     assert row["agent_steps_per_s"] == row["env_steps_per_s"] > 0

@@ -38,7 +38,7 @@ def train_and_keep(self, *args, **kwargs):
 
 runner.MultipickRunner.train = train_and_keep
 config = TrainConfig(task="dual", envs_per_worker=6, iterations=2, minutes=None, steps_per_env=6, hidden_dims=(16, 16),
-                     learning_epochs=2, mini_batches=2, compile_env=False, log_root=sys.argv[1], run_name="ranks",
+                     learning_epochs=2, mini_batches=2, compile_env=False, compile_networks=False, log_root=sys.argv[1], run_name="ranks",
                      validation_episodes=8)
 run_training(config, quiet=True)
 torch.save(captured, os.path.join(sys.argv[1], f"rank{os.environ['RANK']}.pt"))

@@ -54,3 +54,36 @@ def test_per_role_model_answers_each_row_with_its_role_network():
     for row in range(10):
         network = model.mlp.networks[row % 2]
         torch.testing.assert_close(out[row], network(latent[row : row + 1])[0])
+
+
+def _outputs_and_gradients(model, batch, bfloat16: bool):
+    """The model's output for ``batch`` and the gradient of its summed square, under autocast or not."""
+    model.zero_grad()
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bfloat16):
+        out = model(batch)
+    out.float().square().sum().backward()
+    return out.detach().float(), [p.grad.clone() for p in model.mlp.parameters()]
+
+
+def test_the_compiled_network_gives_the_eager_outputs_and_gradients_and_follows_the_normaliser():
+    for model_class, kwargs in ((MultipickMLPModel, {}), (PerRoleMLPModel, {"role_columns": (4, 6)})):
+        obs = observations(8, 0)
+        model = model_class(obs, GROUPS, "critic", 3, hidden_dims=(16, 16), obs_normalization=True, **kwargs)
+        model.update_normalization(observations(256, 1))
+        batch = observations(64, 2)
+        eager = {bf16: _outputs_and_gradients(model, batch, bf16) for bf16 in (False, True)}
+        model.compile_network((64,))
+        for bf16, (out, grads) in eager.items():
+            compiled_out, compiled_grads = _outputs_and_gradients(model, batch, bf16)
+            tolerance = {"rtol": 2e-2, "atol": 2e-2} if bf16 else {"rtol": 1e-5, "atol": 1e-5}
+            torch.testing.assert_close(compiled_out, out, **tolerance)
+            for compiled_grad, grad in zip(compiled_grads, grads):
+                torch.testing.assert_close(compiled_grad, grad, **{k: 10 * v for k, v in tolerance.items()})
+        model.update_normalization(observations(256, 3))  # new statistics reach the compiled kernel
+        with torch.no_grad():
+            expected = model._network(model.model_input(batch))
+            torch.testing.assert_close(model(batch), expected, rtol=1e-5, atol=1e-5)
+            assert not torch.allclose(expected, eager[False][0], atol=1e-3)
+        other = observations(10, 4)  # another row count runs eager
+        with torch.no_grad():
+            torch.testing.assert_close(model(other), model._network(model.model_input(other)))

@@ -281,3 +281,16 @@ def test_a_run_ramps_what_a_training_contact_costs(tiny_config):
     assert [paid for _, paid in shares] == pytest.approx([0.2, 0.6, 1.0])
     with pytest.raises(ValueError, match="collision_ramp_start=1.5 is out of range"):
         run_training(tiny_config(collision_ramp_iterations=5, collision_ramp_start=1.5, run_name="too-much"), quiet=True)
+
+
+def test_a_run_compiles_its_networks_for_the_rollout_and_the_mini_batches(tiny_config, monkeypatch):
+    from multipick.training.models import MultipickMLPModel
+
+    compiled = []
+    monkeypatch.setattr(MultipickMLPModel, "compile_network", lambda model, rows: compiled.append(rows))
+    run_training(tiny_config(iterations=1, compile_networks=True), quiet=True)
+    # 16 pick worlds are 16 rows; 8 steps of them in 2 mini-batches are 64 rows each; actor and critic
+    assert compiled == [(16, 64), (16, 64)]
+    compiled.clear()
+    run_training(tiny_config(iterations=1, run_name="eager"), quiet=True)
+    assert compiled == []
