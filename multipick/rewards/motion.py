@@ -53,10 +53,10 @@ def motion_terms(
         ``(goal, obstacle, time, new_best_distance, within)``, each ``(B, A)``; ``within`` is ``D_t ≤ tol``.
     """
     distance = (targets - tool_after).norm(dim=-1)
-    goal, new_best, within = terms.guidance(distance, best_distance, target_reached, config.tol, config.k1, config.k2)
-    if config.guidance == "progress":
-        distance_before = (targets - tool_before).norm(dim=-1)
-        goal, within = terms.guidance_progress(distance, distance_before, target_reached, config.tol, config.k1, config.k2)
+    # Guidance against the best distance so far (the specification's) or the distance before the step
+    reference = best_distance if config.guidance == "best" else (targets - tool_before).norm(dim=-1)
+    goal, _, within = terms.guidance(distance, reference, target_reached, config.tol, config.k1, config.k2)
+    new_best = torch.minimum(best_distance, distance)
     if config.obstacle_reward == "directional":
         point_before, point_after = closest_points(capsules_before, capsules_after, closest_param_before)
         obstacle = terms.obstacle_directional(

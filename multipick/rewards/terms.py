@@ -22,11 +22,14 @@ def guidance(
     """Target attraction: progress against the best distance so far, ``k2`` on reaching the target.
 
     ``k2`` is paid once per target: an agent that waits in tolerance (for the other arm) earns
-    nothing more there, and one that drifts out pays ``k1`` times the distance it lost.
+    nothing more there, and one that drifts out pays ``k1`` times the distance it lost. Given the
+    distance before the step as ``best_distance`` instead, the term is the step's own progress
+    (``guidance="progress"``): a potential, whose terms over a way to the target sum to ``k1`` times
+    the distance gained whatever the way, so a detour costs only the steps it takes.
 
     Args:
         distance: ``D_t``, tool-to-target distance after the step, ``(B, A)``.
-        best_distance: ``D_min,t−1``, best distance since the target was assigned, ``(B, A)``.
+        best_distance: ``D_min,t−1``, best distance since the target was assigned (or ``D_t−1``), ``(B, A)``.
         reached_before: Whether ``k2`` was already paid for this target, ``(B, A)`` bool.
         tol: Reach tolerance (m).
         k1: Weight of the progress term (per m).
@@ -40,34 +43,6 @@ def guidance(
     reached = torch.where(reached_before, torch.zeros_like(distance), torch.full_like(distance, k2))
     reward = torch.where(within, reached, progress)
     return reward, torch.minimum(best_distance, distance), within
-
-
-def guidance_progress(
-    distance: torch.Tensor,
-    distance_before: torch.Tensor,
-    reached_before: torch.Tensor,
-    tol: float,
-    k1: float,
-    k2: float,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Target attraction as a potential: the step's own progress, ``k2`` on reaching the target.
-
-    ``k1 (D_t−1 − D_t)`` while ``D_t > tol``: the terms of a way to the target sum to ``k1`` times
-    the distance gained, whatever the way, so a detour round an obstacle costs only the steps it
-    takes (the ``best`` form charges every step spent behind the best distance, however long).
-
-    Args:
-        distance: ``D_t``, tool-to-target distance after the step, ``(B, A)``.
-        distance_before: ``D_t−1``, the same target's distance before the step, ``(B, A)``.
-        reached_before: Whether ``k2`` was already paid for this target, ``(B, A)`` bool.
-        tol, k1, k2: As :func:`guidance`.
-
-    Returns:
-        ``(reward, within)``, each ``(B, A)``.
-    """
-    within = distance <= tol
-    reached = torch.where(reached_before, torch.zeros_like(distance), torch.full_like(distance, k2))
-    return torch.where(within, reached, k1 * (distance_before - distance)), within
 
 
 # ---------------------------------------------------------------------- obstacles

@@ -271,3 +271,17 @@ def test_a_contact_pays_the_share_of_k_obs_its_episode_started_with():
     assert paid[0.25] > 5 and paid[0.5] > 5
     with pytest.raises(ValueError, match="collision share=2.0 is out of range"):
         env.scale_collisions(2.0)
+
+
+def test_with_progress_guidance_the_goal_terms_sum_to_the_distance_gained():
+    env = multipick.make_vec_env("pick", num_envs=32, seed=6, max_steps=400, guidance="progress", num_obstacles=0, min_obstacles=0)
+    start = (env.targets - env.world.tool_point).norm(dim=-1)[:, 0]
+    generator = torch.Generator().manual_seed(1)
+    paid = torch.zeros(32)
+    for _ in range(20):  # random moves, far from the stems: no reach, no reset
+        _, _, terminations, truncations, infos = env.step({"picker": torch.rand(32, env.action_dim, generator=generator) * 2 - 1})
+        assert not bool((terminations["picker"] | truncations["picker"]).any())
+        paid += infos["picker"]["reward_terms"]["goal"]
+    gained = start - (env.targets - env.world.tool_point).norm(dim=-1)[:, 0]
+    torch.testing.assert_close(paid, env.config.rewards.k1 * gained, rtol=1e-4, atol=1e-4)
+    assert bool((env.best_distance[:, 0] <= start + 1e-6).all())  # D_min is still tracked for the observations

@@ -42,13 +42,13 @@ def test_progress_guidance_pays_each_step_its_own_progress_so_a_detour_pays_back
     paid_progress = paid_best = 0.0
     best = _t(0.2)
     for before, after in zip(way, way[1:]):
-        reward, within = terms.guidance_progress(_t(after), _t(before), _not_yet(1), tol=0.01, k1=10.0, k2=7.0)
+        reward, _, within = terms.guidance(_t(after), _t(before), _not_yet(1), tol=0.01, k1=10.0, k2=7.0)  # the progress form
         paid_progress += reward.item()
         reward, best, _ = terms.guidance(_t(after), best, _not_yet(1), tol=0.01, k1=10.0, k2=7.0)
         paid_best += reward.item()
     assert paid_progress == pytest.approx(10.0 * (0.2 - 0.1))  # the distance gained, whatever the way
     assert paid_best == pytest.approx(10.0 * (0.1 - 0.05 - 0.02 - 0.0))
-    reward, within = terms.guidance_progress(_t(0.009, 0.009), _t(0.02, 0.02), torch.tensor([[False, True]]), 0.01, 10.0, 7.0)
+    reward, _, within = terms.guidance(_t(0.009, 0.009), _t(0.02, 0.02), torch.tensor([[False, True]]), 0.01, 10.0, 7.0)
     assert reward.tolist()[0] == pytest.approx([7.0, 0.0]) and within.all()
 
 
