@@ -31,6 +31,8 @@ class ObservationBuilder:
         observation_set: 'default', 'minimal', 'paper' or 'full'.
         nearest_obstacles: Number of obstacles ``M`` in an agent's observation.
         max_steps: Episode step limit (for the time feature of the full set).
+        link_offsets: Add to each listed obstacle, per link, the vector from the link's closest
+            point to the obstacle's nearest point (not with the 'minimal' and 'paper' sets).
     """
 
     def __init__(
@@ -40,7 +42,11 @@ class ObservationBuilder:
         observation_set: str,
         nearest_obstacles: int,
         max_steps: int,
+        link_offsets: bool = False,
     ):
+        if link_offsets and observation_set in ("minimal", "paper"):
+            raise ValueError(f"link_offsets needs the 'default' or 'full' observation set, not {observation_set!r}")
+        self.link_offsets = link_offsets
         self.world = world
         self.agents = agents
         self.observation_set = observation_set
@@ -100,6 +106,8 @@ class ObservationBuilder:
                     (f"obstacle_{i}_flexible", 1, 0.0, 1.0),
                     (f"obstacle_{i}_link_gaps", L, GAP_LOW, GAP_HIGH),
                 ]
+                if self.link_offsets:
+                    fields.append((f"obstacle_{i}_link_offsets", 3 * L, -DISTANCE_BOUND, DISTANCE_BOUND))
             return fields
 
         obstacles = [field for i in range(self.num_listed + self.num_padding) for field in obstacle(i)]
@@ -266,6 +274,8 @@ class ObservationBuilder:
                 obstacles.flexible.to(dtype).unsqueeze(1).expand(B, A, K).unsqueeze(-1),
                 world.obstacle_gap.transpose(2, 3),  # (B, A, K, L)
             ]
+            if self.link_offsets:
+                features.append(self._link_offsets())
         features = torch.cat(features, dim=-1) * present.to(dtype).unsqueeze(-1)  # (B, A, K, F)
         if self.num_listed < K:
             score = torch.where(present, relative.norm(dim=-1), torch.full_like(present, math.inf, dtype=dtype))
@@ -278,6 +288,21 @@ class ObservationBuilder:
         if self.num_padding:
             features = torch.cat((features, features.new_zeros(B, A, self.num_padding, features.shape[-1])), dim=2)
         return features
+
+    def _link_offsets(self) -> torch.Tensor:
+        """Per obstacle and link, the vector from the link's closest point to the obstacle's nearest
+        point, ``(B, A, K, 3 L)`` (links in order, x y z each); zero where a link is inside."""
+        world = self.world
+        obstacles = world.obstacles
+        start, end = world.link_capsules[..., 0, :], world.link_capsules[..., 1, :]  # (B, A, L, 3)
+        param = world.closest_param.unsqueeze(-1)  # (B, A, L, K, 1)
+        closest = start.unsqueeze(3) + param * (end - start).unsqueeze(3)  # (B, A, L, K, 3)
+        rotation = obstacles.rotation[:, None, None]  # (B, 1, 1, K, 3, 3) box axes as columns
+        local = ((closest - obstacles.centre[:, None, None]).unsqueeze(-1) * rotation).sum(-2)  # R^T (c - o)
+        extent = obstacles.half_extents[:, None, None]
+        nearest = torch.maximum(torch.minimum(local, extent), -extent)  # the box's point nearest, box frame
+        offset = (rotation * (nearest - local).unsqueeze(-2)).sum(-1)  # (B, A, L, K, 3) back in the world frame
+        return offset.transpose(2, 3).flatten(3)
 
     def _other_arm(self, q: torch.Tensor, tool: torch.Tensor) -> list[torch.Tensor]:
         """The other arm's joint angles (sin, cos) and tool point; zeros when the task has one arm."""

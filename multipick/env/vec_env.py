@@ -58,7 +58,8 @@ class VecEnv:
         )  # fmt: skip
         task.bind(self.world)
         self.observer = ObservationBuilder(
-            self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps
+            self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps,
+            link_offsets=config.link_offsets,
         )
         self._motion_terms = torch.compile(motion_terms, dynamic=False) if compile else motion_terms
         # The observations and the critic's state, each with the task's phases and progress: one kernel each

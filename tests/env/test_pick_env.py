@@ -5,6 +5,7 @@ import pytest
 import torch
 
 import multipick
+from multipick.geometry.distance import point_obb_signed_distance
 
 
 def _random_actions(env, rng):
@@ -103,6 +104,47 @@ def test_overrides_reject_unknown_fields_and_bad_values():
         multipick.make_env("pick", seed="tomorrow")
     with pytest.raises(ValueError, match="device='gpu0'"):
         multipick.make_vec_env("pick", num_envs=2, device="gpu0")
+
+
+def test_link_offsets_reach_from_each_link_to_the_obstacle_listed_beside_them():
+    env = multipick.make_vec_env("dual", num_envs=16, seed=2, link_offsets=True)
+    plain = multipick.make_vec_env("dual", num_envs=16, seed=2)
+    M, L = env.config.nearest_obstacles, env.world.n_capsules
+    assert env.observation_dim == plain.observation_dim + M * 3 * L
+    for _ in range(8):
+        actions = {agent: torch.rand(16, 4) * 2 - 1 for agent in env.agents}
+        obs, *_ = env.step(actions)
+    layout = {name: slice(start, stop) for name, start, stop in env.observer.agent_layout()}
+    world = env.world
+    checked = 0
+    for a, agent in enumerate(env.agents):
+        o = obs[agent]
+        links = world.link_capsules[:, a]  # (B, L, 2, 3)
+        for i in range(M):
+            present = o[:, layout[f"obstacle_{i}_present"]].squeeze(-1) > 0
+            centre = o[:, layout[f"obstacle_{i}_centre"]] + world.tool_point[:, a]  # which obstacle slot i lists
+            slot = (world.obstacles.centre - centre[:, None]).norm(dim=-1).argmin(dim=1)  # (B,)
+            rows = torch.arange(16)
+            offsets = o[:, layout[f"obstacle_{i}_link_offsets"]].view(16, L, 3)
+            gaps = o[:, layout[f"obstacle_{i}_link_gaps"]]
+            # The closest point on each link, found densely along it, then the box point the offset reaches
+            t = torch.linspace(0, 1, 2001)
+            along = links[:, :, :1] + t[None, None, :, None] * (links[:, :, 1:] - links[:, :, :1])  # (B, L, T, 3)
+            box = dict(centre=world.obstacles.centre[rows, slot], rotation=world.obstacles.rotation[rows, slot],
+                       half_extents=world.obstacles.half_extents[rows, slot])  # fmt: skip
+            d = point_obb_signed_distance(along, *(v[:, None, None] for v in box.values()))  # (B, L, T)
+            best = d.argmin(dim=-1)  # (B, L)
+            closest = along.gather(2, best[..., None, None].expand(-1, -1, 1, 3)).squeeze(2)  # (B, L, 3)
+            reached = closest + offsets
+            on_box = point_obb_signed_distance(reached, *(v[:, None] for v in box.values()))  # (B, L)
+            outside = present[:, None] & (gaps > 0)
+            assert torch.allclose(on_box[outside], torch.zeros(()), atol=2e-3)
+            assert torch.allclose(offsets.norm(dim=-1)[outside], d.amin(dim=-1)[outside], atol=2e-3)
+            assert torch.equal(offsets[~present], torch.zeros_like(offsets[~present]))
+            checked += int(outside.sum())
+    assert checked > 100
+    with pytest.raises(ValueError, match="link_offsets.*'default' or 'full'.*'minimal'"):
+        multipick.make_env("dual", observations="minimal", link_offsets=True)
 
 
 def test_apf_reward_is_selectable():

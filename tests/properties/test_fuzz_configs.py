@@ -65,6 +65,7 @@ def one_torch_thread():
 def shared_overrides(draw) -> dict:
     """Overrides valid for every task: obstacles, obstacle reward, motion, tolerance, episodes, observations."""
     num_obstacles = draw(st.integers(0, 10))
+    observations = draw(st.sampled_from(OBSERVATION_SETS))
     return {
         "num_obstacles": num_obstacles,
         "min_obstacles": draw(st.integers(0, num_obstacles)),
@@ -79,8 +80,9 @@ def shared_overrides(draw) -> dict:
         "action_step_deg": draw(st.floats(0.5, 8.0)),
         "tol": draw(st.floats(0.003, 0.05)),
         "max_steps": draw(st.integers(100, 600)),
-        "observations": draw(st.sampled_from(OBSERVATION_SETS)),
+        "observations": observations,
         "nearest_obstacles": draw(st.integers(0, 8)),
+        "link_offsets": observations in ("default", "full") and draw(st.booleans()),
     }
 
 
