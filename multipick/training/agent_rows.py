@@ -63,6 +63,10 @@ class AgentRowsEnv(RslVecEnv):
             self.env.reset()
             self._observations = self._collect_observations(self.env.observations())
 
+    def replay_failed_scenes(self, times: int) -> None:
+        """A failed scene is played again up to ``times`` in a row (see :meth:`VecEnv.replay_failed_scenes`)."""
+        self.env.replay_failed_scenes(times)
+
     def scale_collisions(self, share: float, restart: bool = False) -> None:
         """A contact in the episodes that start from now on pays ``share`` × ``k_obs`` (see :meth:`VecEnv.scale_collisions`)."""
         self.env.scale_collisions(share, restart)

@@ -8,6 +8,7 @@ from multipick.configuration import check_choice, check_range
 from multipick.training.collision_ramp import CollisionRamp
 from multipick.training.curriculum import ObstacleCurriculum
 from multipick.training.noise import ActionNoiseBound
+from multipick.training.replay_schedule import ReplaySchedule
 
 ROWS_PER_WORKER = 4096
 """Default (world, agent) rows per worker: as many samples per step whatever the number of agents."""
@@ -81,6 +82,8 @@ class TrainConfig:
     """Training success rate at which the obstacle curriculum adds a slot."""
     replay_failed: int = 0
     """Times a training world plays a scene it failed (collision, failure, time-out) again, in a row, before it draws a new one: hard scenes come back more often; 0: a new scene every episode."""
+    replay_failed_from_success: float = 0.0
+    """Training success rate from which ``replay_failed`` applies (it stays on once reached); 0: from the first iteration."""
     collision_ramp_iterations: int = 0
     """Iterations over which a training contact's ``k_obs`` rises from ``collision_ramp_start`` × its value to all of it; 0: all of it from the start."""
     collision_ramp_start: float = 0.1
@@ -120,6 +123,9 @@ class TrainConfig:
         if self.validation_episodes is not None:
             check_range("validation_episodes", self.validation_episodes, 0)
         check_range("replay_failed", self.replay_failed, 0)
+        check_range("replay_failed_from_success", self.replay_failed_from_success, 0.0, 1.0)
+        if self.replay_failed_from_success and not self.replay_failed:
+            raise ValueError("replay_failed_from_success needs replay_failed: the replays it starts")
         check_range("forgive_contacts", self.forgive_contacts, 0)
         check_range("collision_ramp_iterations", self.collision_ramp_iterations, 0)
         check_range("collision_ramp_start", self.collision_ramp_start, 0.0, 1.0)
@@ -163,6 +169,12 @@ class TrainConfig:
         if self.max_std is None:
             return None
         return ActionNoiseBound(self.max_std, self.final_std, self.std_decay_iterations)
+
+    def replay_schedule(self) -> ReplaySchedule | None:
+        """When the replays of failed scenes start, None when they run from the start (or never)."""
+        if not self.replay_failed or not self.replay_failed_from_success:
+            return None
+        return ReplaySchedule(self.replay_failed, self.replay_failed_from_success)
 
     def collision_ramp(self) -> CollisionRamp | None:
         """The ramp on the training contacts' ``k_obs``, None without ``collision_ramp_iterations``."""

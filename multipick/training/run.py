@@ -66,7 +66,8 @@ def run_training(
         config.task, num_envs=config.envs_per_worker, device=device, seed=world_seed(config, workers.rank),
         compile=config.compile_env, **config.overrides,
     )  # fmt: skip
-    vec.replay_failed_scenes(config.replay_failed)
+    replay_schedule = config.replay_schedule()
+    vec.replay_failed_scenes(config.replay_failed if replay_schedule is None else replay_schedule.replays)
     vec.forgive_contacts(config.forgive_contacts)
     env = AgentRowsEnv(vec)
     curriculum = config.obstacle_curriculum(vec.world.scene.num_obstacles, vec.config.max_steps)
@@ -95,7 +96,7 @@ def run_training(
     runner = MultipickRunner(
         env, train_cfg, workers, str(run_dir), device, run_info, validation, config.noise_bound(), curriculum,
         rollout_bfloat16=config.rollout_bfloat16, collision_ramp=config.collision_ramp(),
-        compile_networks=config.compile_networks,
+        compile_networks=config.compile_networks, replay_schedule=replay_schedule,
     )
     run_info["rsl_rl"]["obs_groups"] = runner.cfg["obs_groups"]
     if checkpoint is not None:

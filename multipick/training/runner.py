@@ -27,6 +27,7 @@ from multipick.training.curriculum import ObstacleCurriculum
 from multipick.training.models import MultipickMLPModel
 from multipick.training.noise import ActionNoiseBound
 from multipick.training.progress import Progress, StopRequest, iteration_stats
+from multipick.training.replay_schedule import ReplaySchedule
 from multipick.training.storage import RowGatherStorage
 from multipick.training.validation import Validation
 from multipick.training.workers import Workers
@@ -59,6 +60,8 @@ class MultipickRunner(OnPolicyRunner):
         collision_ramp: The share of ``k_obs`` a training contact pays at every iteration, or None for all of it.
         compile_networks: Run the actor's and critic's passes over the rollout's rows and over a
             mini-batch through compiled kernels (``MultipickMLPModel.compile_network``).
+        replay_schedule: When the training worlds start to replay the scenes they fail, or None
+            when that is settled before the run (``VecEnv.replay_failed_scenes``).
     """
 
     def __init__(
@@ -66,12 +69,14 @@ class MultipickRunner(OnPolicyRunner):
         validation: Validation | None = None, noise_bound: ActionNoiseBound | None = None,
         curriculum: ObstacleCurriculum | None = None, rollout_bfloat16: bool = False,
         collision_ramp: CollisionRamp | None = None, compile_networks: bool = False,
+        replay_schedule: ReplaySchedule | None = None,
     ):  # fmt: skip
         self.workers = workers
         self.rollout_bfloat16 = rollout_bfloat16
         self.noise_bound = noise_bound
         self.curriculum = curriculum
         self.collision_ramp = collision_ramp
+        self.replay_schedule = replay_schedule
         self.run_info = run_info
         self.validation = validation
         self.validations: list[dict] = []
@@ -120,6 +125,8 @@ class MultipickRunner(OnPolicyRunner):
         payload["infos"] = {**self.run_info, **(infos or {})}
         if self.curriculum is not None:
             payload["infos"]["curriculum"] = self.curriculum.state()
+        if self.replay_schedule is not None:
+            payload["infos"]["replay_schedule"] = self.replay_schedule.state()
         atomic_save(payload, path)
 
     def load_checkpoint(self, path: str | Path) -> int:
@@ -129,6 +136,9 @@ class MultipickRunner(OnPolicyRunner):
         self.current_learning_iteration = int(payload["iter"])
         if self.curriculum is not None and "curriculum" in payload["infos"]:
             self.curriculum.restore(payload["infos"]["curriculum"])
+        if self.replay_schedule is not None and "replay_schedule" in payload["infos"]:
+            self.replay_schedule.restore(payload["infos"]["replay_schedule"])
+            self.env.replay_failed_scenes(self.replay_schedule.replays)
         return self.current_learning_iteration
 
     def parameters_identical(self) -> bool:
@@ -232,6 +242,12 @@ class MultipickRunner(OnPolicyRunner):
                         env.limit_obstacles(self.curriculum.limit)
                     if self.logger.writer is not None:
                         self.logger.writer.add_scalar("Curriculum/obstacle_limit", record["obstacle_limit"], it)
+                if self.replay_schedule is not None:  # the replays this iteration's episodes had
+                    record["replay_failed"] = self.replay_schedule.replays
+                    if self.logger.writer is not None:
+                        self.logger.writer.add_scalar("Train/replay_failed", record["replay_failed"], it)
+                    if self.replay_schedule.update(stats["success_rate"]):
+                        env.replay_failed_scenes(self.replay_schedule.times)
                 history.append(record)
                 if progress is not None:
                     progress.update(record, last, deadline)

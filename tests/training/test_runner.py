@@ -220,6 +220,47 @@ def test_a_run_replays_the_scenes_its_worlds_fail(tiny_config):
     assert 3 * advanced <= episodes < 3 * (advanced + config.envs_per_worker) and advanced > 0
 
 
+def test_replays_of_failed_scenes_start_once_the_training_succeeds_and_resume_started(tiny_config, monkeypatch):
+    import multipick.training.runner as runner_module
+
+    rates = iter([0.1, 0.6, 0.2, 0.0, 0.0])  # the training success rate of each iteration
+
+    def scripted(*args, **kwargs):
+        return {**iteration_stats(*args, **kwargs), "success_rate": next(rates)}
+
+    iteration_stats = runner_module.iteration_stats
+    monkeypatch.setattr(runner_module, "iteration_stats", scripted)
+    seen = []
+
+    class ReplayWatcher:  # the replays the training worlds hold after each iteration
+        def __init__(self, vec):
+            self.vec = vec
+            seen.append(("start", vec.replay_failed))
+
+        def on_iteration(self, record):
+            seen.append((record["replay_failed"], self.vec.replay_failed))
+
+        def close(self):
+            pass
+
+    watch = lambda config, vec, rank, run_dir, first: ReplayWatcher(vec)  # noqa: E731
+    config = tiny_config(iterations=3, replay_failed=2, replay_failed_from_success=0.5, overrides={"max_steps": 8})
+    summary = run_training(config, quiet=True, observer_factory=watch)
+    # off until an iteration reaches 0.5, then on for good, though the rate falls again
+    assert seen == [("start", 0), (0, 0), (0, 2), (2, 2)]
+    assert read_checkpoint(summary["checkpoint"])["infos"]["replay_schedule"] == {"started": True}
+    seen.clear()
+    resumed = run_training(tiny_config(iterations=2, replay_failed=2, replay_failed_from_success=0.5,
+                                       overrides={"max_steps": 8}), resume=summary["run_dir"], quiet=True,
+                           observer_factory=watch)  # fmt: skip
+    assert [record["replay_failed"] for record in resumed["history"]] == [2, 2] and seen[1:] == [(2, 2), (2, 2)]
+    with pytest.raises(ValueError, match="replay_failed_from_success needs replay_failed"):
+        run_training(tiny_config(replay_failed=0, replay_failed_from_success=0.5, run_name="no-replays"), quiet=True)
+    with pytest.raises(ValueError, match="replay_failed_from_success=1.5 is out of range"):
+        run_training(tiny_config(replay_failed=2, replay_failed_from_success=1.5, run_name="too-high"), quiet=True)
+
+
+
 @pytest.mark.parametrize("bfloat16", [True, False])
 def test_the_rollout_runs_its_network_passes_in_the_precision_asked_for(tiny_config, monkeypatch, bfloat16):
     from rsl_rl.algorithms import PPO
