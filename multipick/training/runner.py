@@ -266,9 +266,10 @@ class MultipickRunner(OnPolicyRunner):
         summary["seconds"] = time.monotonic() - started
         summary["history"] = history
         summary["validation"] = self.validations
-        if self.validations:
-            best = max(self.validations, key=lambda v: v["success_rate"])
-            summary["best"] = {"checkpoint": str(Path(self.logger.log_dir) / BEST_CHECKPOINT), **best}
+        best_path = Path(self.logger.log_dir) / BEST_CHECKPOINT
+        if self.validations and best_path.is_file():  # the kept best, which a resumed run may not have beaten
+            kept = read_checkpoint(best_path)
+            summary["best"] = {"checkpoint": str(best_path), "iteration": int(kept["iter"]), **kept["infos"]["validation"]}
         timed = history[1:] or history  # the first iteration includes compiling the worlds' kernels
         summary["env_steps_per_second"] = sum(r["env_steps_per_second"] for r in timed) / max(1, len(timed))
         if self.logger.writer is not None:

@@ -119,6 +119,17 @@ def test_validation_keeps_the_best_checkpoint_and_a_run_folder_resolves_to_it(ti
     assert payload["iter"] == min(v["iteration"] for v in validations if v["success_rate"] == best["success_rate"])
 
 
+def test_a_resumed_run_that_does_not_beat_the_kept_best_reports_the_kept_best(tiny_config):
+    first = run_training(tiny_config(iterations=2), quiet=True)
+    kept = read_checkpoint(first["run_dir"])  # model_best.pt
+    resumed = run_training(tiny_config(iterations=2), resume=first["run_dir"], quiet=True)
+    beaten = [v for v in resumed["validation"] if v["success_rate"] > kept["infos"]["validation"]["success_rate"]]
+    best = read_checkpoint(resumed["run_dir"])
+    assert resumed["best"]["iteration"] == best["iter"] and resumed["best"]["success_rate"] == best["infos"]["validation"]["success_rate"]
+    assert not beaten  # the untrained picker fails every validation scene: the first run's best stays
+    assert best["iter"] == kept["iter"] <= 2
+
+
 def test_a_failed_checkpoint_write_leaves_the_previous_file_whole(tmp_path, monkeypatch):
     from multipick import files as checkpoint
 
