@@ -6,6 +6,7 @@ import math
 
 import torch
 
+from multipick.geometry.distance import point_obb_offset, segment_point
 from multipick.geometry.rotations import rotation_to_6d
 from multipick.world.world import World
 
@@ -32,7 +33,7 @@ class ObservationBuilder:
         nearest_obstacles: Number of obstacles ``M`` in an agent's observation.
         max_steps: Episode step limit (for the time feature of the full set).
         link_offsets: Add to each listed obstacle, per link, the vector from the link's closest
-            point to the obstacle's nearest point (not with the 'minimal' and 'paper' sets).
+            point to the obstacle's nearest point ('default' and 'full' sets; ``TaskConfig`` checks it).
     """
 
     def __init__(
@@ -44,8 +45,6 @@ class ObservationBuilder:
         max_steps: int,
         link_offsets: bool = False,
     ):
-        if link_offsets and observation_set in ("minimal", "paper"):
-            raise ValueError(f"link_offsets needs the 'default' or 'full' observation set, not {observation_set!r}")
         self.link_offsets = link_offsets
         self.world = world
         self.agents = agents
@@ -293,15 +292,9 @@ class ObservationBuilder:
         """Per obstacle and link, the vector from the link's closest point to the obstacle's nearest
         point, ``(B, A, K, 3 L)`` (links in order, x y z each); zero where a link is inside."""
         world = self.world
-        obstacles = world.obstacles
-        start, end = world.link_capsules[..., 0, :], world.link_capsules[..., 1, :]  # (B, A, L, 3)
-        param = world.closest_param.unsqueeze(-1)  # (B, A, L, K, 1)
-        closest = start.unsqueeze(3) + param * (end - start).unsqueeze(3)  # (B, A, L, K, 3)
-        rotation = obstacles.rotation[:, None, None]  # (B, 1, 1, K, 3, 3) box axes as columns
-        local = ((closest - obstacles.centre[:, None, None]).unsqueeze(-1) * rotation).sum(-2)  # R^T (c - o)
-        extent = obstacles.half_extents[:, None, None]
-        nearest = torch.maximum(torch.minimum(local, extent), -extent)  # the box's point nearest, box frame
-        offset = (rotation * (nearest - local).unsqueeze(-2)).sum(-1)  # (B, A, L, K, 3) back in the world frame
+        o = world.obstacles
+        closest = segment_point(world.link_capsules, world.closest_param)  # (B, A, L, K, 3)
+        offset = point_obb_offset(closest, o.centre[:, None, None], o.rotation[:, None, None], o.half_extents[:, None, None])
         return offset.transpose(2, 3).flatten(3)
 
     def _other_arm(self, q: torch.Tensor, tool: torch.Tensor) -> list[torch.Tensor]:

@@ -25,9 +25,11 @@ __all__ = [
     "capsule_capsule_distance",
     "capsule_obb_distance",
     "obb_support_half_widths",
+    "point_obb_offset",
     "point_obb_signed_distance",
     "segment_obb_distance",
     "segment_obb_penetration",
+    "segment_point",
     "segment_segment_distance",
 ]
 
@@ -118,6 +120,18 @@ def point_obb_signed_distance(
     return _norm0(q.clamp_min(0.0)) + q.amax(0).clamp_max(0.0)
 
 
+def point_obb_offset(
+    point: torch.Tensor, centre: torch.Tensor, rotation: torch.Tensor, half_extents: torch.Tensor
+) -> torch.Tensor:
+    """The vector from points to the nearest point of oriented boxes, (..., 3); zero inside a box.
+
+    Outside a box its length is :func:`point_obb_signed_distance`.
+    """
+    local = (rotation * (point - centre).unsqueeze(-1)).sum(-2)  # rotation^T (point - centre)
+    nearest = torch.maximum(torch.minimum(local, half_extents), -half_extents)  # in the box frame
+    return (rotation * (nearest - local).unsqueeze(-2)).sum(-1)
+
+
 def obb_support_half_widths(rotation: torch.Tensor, half_extents: torch.Tensor) -> torch.Tensor:
     """Half-widths of the boxes' projections on the world axes (half sizes of their world AABBs).
 
@@ -132,6 +146,12 @@ def obb_support_half_widths(rotation: torch.Tensor, half_extents: torch.Tensor) 
 
 
 # ------------------------------------------------------------------ segment – box
+def segment_point(segments: torch.Tensor, param: torch.Tensor) -> torch.Tensor:
+    """The points at parameters ``param`` (..., K) along segments (..., 2, 3) (start, end), (..., K, 3)."""
+    start, end = segments[..., 0, :], segments[..., 1, :]
+    return start.unsqueeze(-2) + param.unsqueeze(-1) * (end - start).unsqueeze(-2)
+
+
 def _closest_segment_parameter(a: torch.Tensor, b: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
     """Exact minimiser over t in [0, 1] of the squared distance from ``a + t b`` to the box [-h, h].
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import torch
 
+from multipick.geometry.distance import segment_point
 from multipick.rewards import terms
 from multipick.rewards.config import RewardConfig
 
@@ -90,7 +91,4 @@ def closest_points(before: torch.Tensor, after: torch.Tensor, param: torch.Tenso
     Returns:
         Two ``(B, A, L, K, 3)`` tensors.
     """
-    t = param.unsqueeze(-1)
-    point_before = before[..., 0, :].unsqueeze(-2) + t * (before[..., 1, :] - before[..., 0, :]).unsqueeze(-2)
-    point_after = after[..., 0, :].unsqueeze(-2) + t * (after[..., 1, :] - after[..., 0, :]).unsqueeze(-2)
-    return point_before, point_after
+    return segment_point(before, param), segment_point(after, param)

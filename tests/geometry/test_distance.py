@@ -11,9 +11,11 @@ from multipick.geometry.distance import (
     capsule_capsule_distance,
     capsule_obb_distance,
     obb_support_half_widths,
+    point_obb_offset,
     point_obb_signed_distance,
     segment_obb_distance,
     segment_obb_penetration,
+    segment_point,
     segment_segment_distance,
 )
 from multipick.geometry.rotations import random_rotation
@@ -139,6 +141,27 @@ def test_point_obb_signed_distance_rotated_and_broadcast():
     assert grid.shape == (7, 5)
     pairs = point_obb_signed_distance(p.repeat_interleave(5, 0), c.repeat(7, 1), r.repeat(7, 1, 1), h.repeat(7, 1))
     torch.testing.assert_close(grid.flatten(), pairs)
+
+
+def test_point_obb_offset_reaches_the_box_surface_at_the_signed_distance():
+    generator = torch.Generator().manual_seed(3)
+    c, r, h = _random_boxes(5, generator)
+    p = torch.randn(200, 1, 3, generator=generator, dtype=F64)
+    offset = point_obb_offset(p, c[None], r[None], h[None])  # (200, 5, 3)
+    distance = point_obb_signed_distance(p, c[None], r[None], h[None])
+    outside = distance > 0
+    assert outside.any() and (~outside).any()
+    torch.testing.assert_close(offset.norm(dim=-1)[outside], distance[outside])
+    reached = point_obb_signed_distance(p + offset, c[None], r[None], h[None])
+    torch.testing.assert_close(reached[outside], torch.zeros_like(reached[outside]))
+    assert torch.equal(offset[~outside], torch.zeros_like(offset[~outside]))  # inside: the point itself
+
+
+def test_segment_point_interpolates_each_segment():
+    segments = torch.tensor([[[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]], [[1.0, 1.0, 1.0], [1.0, 3.0, 1.0]]], dtype=F64)
+    param = torch.tensor([[0.0, 0.25, 1.0], [0.5, 0.5, 0.0]], dtype=F64)
+    expected = torch.tensor([[[0.0, 0, 0], [0.5, 0, 0], [2.0, 0, 0]], [[1.0, 2, 1], [1.0, 2, 1], [1.0, 1, 1]]], dtype=F64)
+    torch.testing.assert_close(segment_point(segments, param), expected)
 
 
 def test_obb_support_half_widths():
