@@ -136,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
             if recording is not None:
                 recording.close()
         print(format_table(result))
+        if policy.train_config.get("block_contacts") is not None:
+            print("this policy trained with its contacts blocked (block_contacts): it is made to run behind the shield, "
+                  "--planner policy,policy+shield")  # fmt: skip
         if recording is not None:
             print(f"recorded {recording.episodes} episodes: {args.record} (multipick replay {args.record})")
     if args.report is not None:

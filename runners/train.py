@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         if worker and (args.worker_launch or int(os.environ.get("RANK", "0")) != 0):
             return 0  # the launcher reports
     if summary is not None:
-        report(summary)
+        report(summary, shielded=config.block_contacts is not None)
     return 0
 
 
@@ -308,8 +308,9 @@ def _received_signals(read_end: int) -> set[int]:
     return received
 
 
-def report(summary: dict) -> None:
-    """Where the run's policy is and how to evaluate and replay it."""
+def report(summary: dict, shielded: bool = False) -> None:
+    """Where the run's policy is and how to evaluate and replay it (``shielded``: behind the shield too,
+    for a policy trained with its contacts blocked)."""
     checkpoint = summary.get("checkpoint")
     state = "stopped early" if summary.get("stopped") else "done"
     print(
@@ -321,7 +322,8 @@ def report(summary: dict) -> None:
         checkpoint = best["checkpoint"]
         print(f"best on {best['episodes']} validation scenes: iteration {best['iteration']}, success {best['success_rate']:.1%}")
     print(f"policy: {checkpoint}")
-    print(f"evaluate it: multipick evaluate --checkpoint {checkpoint} --episodes 1000 --seed 7")
+    planners = " --planner policy,policy+shield" if shielded else ""
+    print(f"evaluate it: multipick evaluate --checkpoint {checkpoint}{planners} --episodes 1000 --seed 7")
     print(f"replay it:   multipick play --checkpoint {checkpoint} --episodes 5")
     print(f"continue:    multipick train --resume {summary['run_dir']}")
     if (Path(summary["run_dir"]) / "recordings").is_dir():

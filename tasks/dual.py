@@ -46,9 +46,13 @@ class DualTask(Task):
     """Two cooperating arms: the whole task machine."""
 
     config_class = DualConfig
-    training_defaults = {"entropy_coef": 0.0, "max_std": 1.0, "learning_epochs": 2}
+    training_defaults = {"entropy_coef": 0.0, "max_std": 1.0, "learning_epochs": 2, "block_contacts": -5.0}
     """Bounded action noise and no entropy bonus: without them the learned std of the two
     arms grows past 3 (actions are clipped at ±1, so a larger std costs nothing) and dual never learns.
     Two passes over each rollout instead of four: an iteration takes 2.5 instead of 4.1 s, and per
     iteration it learns no slower (best validation in 30 minutes 77.1 % and 77.9 % in two runs, against
-    70.7 %); one pass stalled (the arms learned to keep still before they learned to reach)."""
+    70.7 %); one pass stalled (the arms learned to keep still before they learned to reach).
+    Contacts blocked in training, each costing 5, instead of ending the episode: ended by a contact,
+    runs could place nothing for 9 to over 16 minutes (the arms keeping still); blocked, three runs left
+    that in 2.5–4 minutes, and the policy alone is as good (30 minutes: 73.4 % and 74.8 % on 1000
+    held-out scenes, against 73.6 % and 69.4 %), behind the shield 88.4 % and 89.4 %."""

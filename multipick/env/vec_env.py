@@ -83,6 +83,7 @@ class VecEnv:
         self.episode_collision_share = torch.ones(B, 1, device=dev)  # (B, 1) the share of each world's episode
         self.contacts_forgiven = 0  # contacts a training episode survives (see forgive_contacts)
         self.episode_contacts = torch.zeros(B, dtype=torch.int64, device=dev)  # (B,) contacts forgiven this episode
+        self.blocked_move_cost: float | None = None  # what a move that would touch costs when it is blocked (see block_contacts)
         self.task.reset_idx(self.world, torch.arange(B, device=dev))
         self.targets = self._task_targets(self.world)  # (B, A, 3) each agent's current target
         self._restart_targets(torch.ones(B, A, dtype=torch.bool, device=dev))
@@ -166,8 +167,28 @@ class VecEnv:
             ValueError: for a negative ``times``.
         """
         check_range("forgive_contacts", times, 0)
+        if times and self.blocked_move_cost is not None:
+            raise ValueError("forgive_contacts and block_contacts exclude each other: a blocked move never ends an episode")
         self.contacts_forgiven = int(times)
         self.episode_contacts.zero_()
+
+    def block_contacts(self, cost: float | None) -> None:
+        """From now on a move that would touch something is not made, as behind a safety shield that
+        lets the arms stand still: the arms of that world stand where they stood (which touched
+        nothing), each arm that would have touched pays ``cost`` (≤ 0) instead of ``k_obs``
+        (every arm of the world when ``collision_paid_by`` is 'team'), and the episode goes on; it
+        succeeds if it places every bunch in time. For training a policy that is run behind the
+        shield (``--planner policy+shield``). None (the default) ends an episode at its first
+        contact, as every evaluation does.
+
+        Raises:
+            ValueError: for a positive ``cost``, or while contacts are forgiven.
+        """
+        if cost is not None:
+            check_range("block_contacts", cost, high=0.0)
+            if self.contacts_forgiven:
+                raise ValueError("block_contacts and forgive_contacts exclude each other: a blocked move never ends an episode")
+        self.blocked_move_cost = None if cost is None else float(cost)
 
     def scale_collisions(self, share: float, restart: bool = False) -> None:
         """A contact in the episodes that start from now on pays ``share`` × ``k_obs`` (a training
@@ -242,6 +263,7 @@ class VecEnv:
         param_before = world.closest_param
         tool_before = world.tool_point
         world.move(action)
+        blocked = self._block(geometry_before) if self.blocked_move_cost is not None else None  # (B, A) or None
         self.steps += 1
         self.path_length += (world.tool_point - tool_before).norm(dim=-1)
 
@@ -269,6 +291,9 @@ class VecEnv:
         collision = terms.collision(
             collided if cfg.collision_paid_by == "team" else touching, penetration, cfg.k_obs * self.episode_collision_share, cfg.k_flex
         )
+        if blocked is not None:  # the blocked moves' own price instead of k_obs
+            payers = blocked.any(dim=-1, keepdim=True).expand_as(blocked) if cfg.collision_paid_by == "team" else blocked
+            collision = collision + torch.where(payers, self.blocked_move_cost, 0.0)
         self.target_reached = self.target_reached | (within & ~collided)
         events = self.task.advance(world, within & ~collided)
         crashed = collided[:, 0]
@@ -277,7 +302,7 @@ class VecEnv:
         step_terms = torch.stack((goal, obstacle, time, collision, events.team), dim=-1)  # (B, A, T)
         reward = step_terms.sum(dim=-1)
         self.episode_terms += step_terms
-        self.last_action = action
+        self.last_action = action if blocked is None else torch.where(blocked.any(dim=-1)[:, None, None], 0.0, action)  # the move made
 
         # Episode ends
         completed = events.success & ~crashed
@@ -301,6 +326,16 @@ class VecEnv:
         terminations = {agent: terminated for agent in self.agents}
         truncations = {agent: truncated for agent in self.agents}
         return observations, rewards, terminations, truncations, self._infos(step_terms, episode)
+
+    def _block(self, geometry_before: tuple) -> torch.Tensor:
+        """Undoes the move of every world where an arm now touches something (see
+        :meth:`block_contacts`), before anything else of the step sees it; returns which arms
+        would have touched, ``(B, A)``."""
+        touching = self.world.contacts()[0].clone()  # (B, A); undoing the move rewrites the world's own
+        ids = touching.any(dim=-1).nonzero().squeeze(-1)
+        if ids.numel() > 0:
+            self.world.undo_move(ids, geometry_before)
+        return touching
 
     def _forgive(self, crashed: torch.Tensor, geometry_before: tuple, tool_before: torch.Tensor) -> torch.Tensor:
         """Undoes the move of the worlds ``crashed`` ``(B,)`` whose episode survives this contact

@@ -26,7 +26,7 @@ class ShieldConfig:
     """Settings of the safety shield."""
 
     candidates: int = 64
-    """Alternative moves tried for a world whose own move would touch something."""
+    """Alternative moves tried for a world whose own move would touch something (0: standing still only, as ``--train block_contacts`` trains)."""
     spread: float = 0.7
     """Standard deviation of the alternatives around the policy's action (in action units, ±1 a full step)."""
     seed: int = 0
@@ -34,7 +34,7 @@ class ShieldConfig:
 
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
-        check_range("candidates", self.candidates, 1)
+        check_range("candidates", self.candidates, 0)
         check_range("spread", self.spread, 0.0, open_low=True)
 
 

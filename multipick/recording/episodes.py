@@ -36,6 +36,8 @@ class RecordedEpisode:
     """Contacts the episode was to survive in training (``VecEnv.forgive_contacts``; 0: none)."""
     collision_share: float
     """Share of ``k_obs`` a contact of the episode paid under a training ramp (1: all of it)."""
+    blocked_move_cost: float | None
+    """What a move that would touch cost when training blocked such moves (``VecEnv.block_contacts``; None: not blocked)."""
     joint_points: np.ndarray
     """``(T + 1, A, n + 1, 3)`` every joint origin and the tool point."""
     link_capsules: np.ndarray
@@ -193,6 +195,7 @@ class EpisodeRecorder:
             "obstacle_limit": None if solid is None else int(solid.sum()),
             "contacts_forgiven": env.contacts_forgiven,
             "collision_share": float(env.episode_collision_share[world]),
+            "blocked_move_cost": env.blocked_move_cost,
             "stem_point": w.stem_point[world].cpu().numpy(),
             "hold_point": w.hold_point[world].cpu().numpy(),
             "cell_point": w.cell_point[w.bunch_cell[world]].cpu().numpy() if w.collector is not None else np.zeros((N, 3), np.float32),

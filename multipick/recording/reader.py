@@ -53,6 +53,8 @@ class EpisodeRecord:
     """Contacts it was to survive in training (0: none)."""
     collision_share: float
     """Share of ``k_obs`` its contacts paid under a training ramp (1: all of it)."""
+    blocked_move_cost: float | None
+    """What a blocked move cost when training blocked moves that would touch (None: not blocked)."""
     first_step: int
     """``step`` value of its frame 0."""
     reward_terms: np.ndarray
@@ -223,6 +225,7 @@ def _episode(path: Path, table, columns: list[str], root: str, number: int, row,
     limit = row.get(f"{root}/episode:obstacle_limit")
     forgiven = row.get(f"{root}/episode:contacts_forgiven")
     share = row.get(f"{root}/episode:collision_share")
+    blocked = row.get(f"{root}/episode:blocked_move_cost")
     return EpisodeRecord(
         file=path, root=root, number=number, source=source, world=int(_value(row[f"{root}/episode:world"])),
         world_seed=int(_value(row[f"{root}/episode:world_seed"])),
@@ -231,6 +234,7 @@ def _episode(path: Path, table, columns: list[str], root: str, number: int, row,
         obstacle_limit=None if limit is None or _missing(limit) else int(_value(limit)),
         contacts_forgiven=0 if forgiven is None or _missing(forgiven) else int(_value(forgiven)),
         collision_share=1.0 if share is None or _missing(share) else float(_value(share)),
+        blocked_move_cost=None if blocked is None or _missing(blocked) else float(_value(blocked)),
         first_step=first, reward_terms=terms, actions=np.stack(actions, axis=1), result=result,
     )  # fmt: skip
 

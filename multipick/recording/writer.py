@@ -115,6 +115,8 @@ class RecordingWriter:
             meta["contacts_forgiven"] = episode.contacts_forgiven
         if episode.collision_share != 1.0:
             meta["collision_share"] = episode.collision_share
+        if episode.blocked_move_cost is not None:
+            meta["blocked_move_cost"] = episode.blocked_move_cost
         if episode.iteration is not None:
             meta["iteration"] = episode.iteration
             self.stream.set_time(ITERATION, sequence=episode.iteration)

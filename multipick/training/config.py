@@ -90,6 +90,8 @@ class TrainConfig:
     """Share of ``k_obs`` a training contact pays at iteration 0 when ``collision_ramp_iterations`` is set."""
     forgive_contacts: int = 0
     """Contacts a training episode survives: each pays ``k_obs`` and is undone, and the episode goes on (validation, ``evaluate``: none)."""
+    block_contacts: float | None = None
+    """Train as behind a safety shield: a move that would touch something is not made (the arms stand still), the arm pays this (≤ 0) instead of ``k_obs`` and the episode goes on; evaluate with ``--planner policy+shield``. None: a contact ends the episode."""
     clipped_value_loss: bool = True
     """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
     mixed_precision: bool = True
@@ -127,6 +129,13 @@ class TrainConfig:
         if self.replay_failed_from_success and not self.replay_failed:
             raise ValueError("replay_failed_from_success needs replay_failed: the replays it starts")
         check_range("forgive_contacts", self.forgive_contacts, 0)
+        if self.block_contacts is not None:
+            check_range("block_contacts", self.block_contacts, high=0.0)
+            if self.forgive_contacts:
+                raise ValueError(
+                    "block_contacts and forgive_contacts exclude each other: a blocked move never ends an episode "
+                    "(dual blocks by default; block_contacts=None forgives instead)"
+                )
         check_range("collision_ramp_iterations", self.collision_ramp_iterations, 0)
         check_range("collision_ramp_start", self.collision_ramp_start, 0.0, 1.0)
         check_range("record_every", self.record_every, 0)

@@ -53,6 +53,8 @@ class MultipickMLPModel(MLPModel):
         shape each, compiled on first use); any other batch, such as validation's, stays eager."""
         self._compiled_network = torch.compile(self._network, dynamic=False)
         self._compiled_rows = frozenset(int(r) for r in rows)
+        if self.obs_normalization:  # the rollout's statistics in one pass too
+            self.obs_normalizer.compile_moments()
 
     def _network(self, x: torch.Tensor) -> torch.Tensor:
         """The network's output for the raw observation ``x`` ``(N, obs_dim)``."""

@@ -97,9 +97,13 @@ class Progress:
         placed = f" placed {stats['bunches_placed']:.2f}" if "collector" in stats["reward"] else ""
         if "obstacle_limit" in stats:
             placed += f" obstacles<={stats['obstacle_limit']}"
+        if "blocked_moves" in stats:  # contacts blocked, never ending an episode: how many moves were
+            contacts = f"blocked {stats['blocked_moves']:5.1f}"
+        else:
+            contacts = f"collision {stats['collision_rate']:6.1%}"
         line = (
             f"it {iteration}{total} {_clock(elapsed)} | success {stats['success_rate']:6.1%} "
-            f"collision {stats['collision_rate']:6.1%}{placed} | reward {rewards} | "
+            f"{contacts}{placed} | reward {rewards} | "
             f"{stats['env_steps_per_second']:,.0f} env-steps/s | {remaining} left"
         )
         if self.interactive:

@@ -69,6 +69,7 @@ def run_training(
     replay_schedule = config.replay_schedule()
     vec.replay_failed_scenes(config.replay_failed if replay_schedule is None else replay_schedule.replays)
     vec.forgive_contacts(config.forgive_contacts)
+    vec.block_contacts(config.block_contacts)
     env = AgentRowsEnv(vec)
     curriculum = config.obstacle_curriculum(vec.world.scene.num_obstacles, vec.config.max_steps)
     train_cfg = config.rsl_rl()
@@ -89,7 +90,9 @@ def run_training(
     validation = None
     scenes = config.validation_scenes(len(vec.agents))
     if scenes > 0 and workers.rank == 0:
-        validation = Validation(config.task, config.overrides, scenes, device, compile=config.compile_env)
+        validation = Validation(
+            config.task, config.overrides, scenes, device, compile=config.compile_env, block_contacts=config.block_contacts
+        )
         best = run_dir / BEST_CHECKPOINT
         if checkpoint is not None and best.is_file():  # a resumed run keeps the best it already had
             validation.best_success = read_checkpoint(best)["infos"].get("validation", {}).get("success_rate", -1.0)

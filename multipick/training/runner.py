@@ -224,9 +224,14 @@ class MultipickRunner(OnPolicyRunner):
                 stats = iteration_stats(totals, env.agents, worlds_stepped / (collect_time + learn_time))
                 if stats["episodes"] > 0:
                     summary["success_rate"] = stats["success_rate"]
+                blocked_move_cost = env.env.blocked_move_cost
+                if blocked_move_cost:  # moves blocked per episode, all arms: what they cost over what one costs
+                    stats["blocked_moves"] = sum(t["collision"] for t in stats["reward_terms"].values()) / blocked_move_cost
                 if self.logger.writer is not None:
                     self.logger.writer.add_scalar("Perf/env_steps_per_second", stats["env_steps_per_second"], it)
                     self.logger.writer.add_scalar("Train/success_rate", stats["success_rate"], it)
+                    if "blocked_moves" in stats:
+                        self.logger.writer.add_scalar("Train/blocked_moves", stats["blocked_moves"], it)
                     self.logger.writer.add_scalar("Train/success_rate_vs_seconds", stats["success_rate"],
                                                   int(time.monotonic() - started))  # fmt: skip
                 record = {"iteration": self.current_learning_iteration, "seconds": time.monotonic() - started,

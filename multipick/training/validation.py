@@ -34,11 +34,18 @@ class Validation:
         episodes: Scenes per validation.
         device: Device of the validation worlds.
         compile: Step the validation worlds with ``torch.compile`` (as training does by default).
+        block_contacts: The cost of a blocked move when the run trains with blocked contacts: its
+            validation blocks them too (see ``VecEnv.block_contacts``: as a shield that stands still,
+            at the cost of a compiled step; the shield of ``evaluate`` tests 65 moves per blocked
+            world, eagerly, which early in a run takes minutes per validation); None: a contact
+            ends the episode.
     """
 
-    def __init__(self, task: str, overrides: dict, episodes: int, device: str, compile: bool = False):
+    def __init__(
+        self, task: str, overrides: dict, episodes: int, device: str, compile: bool = False, block_contacts: float | None = None
+    ):
         self.task, self.overrides, self.episodes, self.device = task, dict(overrides), episodes, device
-        self.compile = compile
+        self.compile, self.block_contacts = compile, block_contacts
         self.best_success = -1.0
         self._env = None
 
@@ -51,6 +58,7 @@ class Validation:
                 **self.overrides,
             )  # fmt: skip
             self._env.autoreset = False
+            self._env.block_contacts(self.block_contacts)
         else:
             self._env.reset(seed=VALIDATION_SEED_BASE)  # world i's first episode again, as when it was built
         results = run_episodes(self._env, lambda obs: deterministic_actions(actor, agents, obs))

@@ -237,6 +237,40 @@ def test_a_forgiven_contact_pays_k_obs_undoes_the_move_and_the_next_one_ends_the
         env.forgive_contacts(-1)
 
 
+def test_a_blocked_move_is_not_made_costs_the_arm_that_would_touch_and_the_episode_goes_on():
+    env = multipick.make_vec_env("dual", num_envs=64, seed=5, max_steps=120)
+    env.block_contacts(-0.5)
+    generator = torch.Generator().manual_seed(0)
+    direction = {agent: torch.rand(64, env.action_dim, generator=generator) * 2 - 1 for agent in env.agents}
+    blocked = 0
+    for _ in range(120):
+        q_before = env.world.q.clone()
+        would_touch = env.world.contact_if_moved(torch.stack([direction[a] for a in env.agents], dim=1)[:, None])[:, 0]  # (B, A)
+        _, _, terminations, truncations, infos = env.step(direction)
+        cost = torch.stack([infos[agent]["reward_terms"]["collision"] for agent in env.agents], dim=1)  # (B, A)
+        stopped = would_touch.any(dim=-1)
+        assert torch.equal(cost, torch.where(would_touch, -0.5, 0.0))  # the arm that would touch pays (dual: contact)
+        assert not bool(terminations["picker"][stopped & ~truncations["picker"]].any())  # the episode goes on
+        ended = terminations["picker"] | truncations["picker"]
+        kept = stopped & ~ended  # worlds that were not reset by this step
+        assert torch.equal(env.world.q[kept], q_before[kept])  # the arms stand where they stood
+        assert not bool(env.world.rigid_contact.any())  # nothing ever touches
+        blocked += int(stopped.sum())
+        episode = infos["picker"].get("episode")
+        if episode is not None:
+            assert not bool(episode["collided"][episode["done"]].any())
+    assert blocked > 50
+    with pytest.raises(ValueError, match="block_contacts=0.5 is out of range"):
+        env.block_contacts(0.5)
+    with pytest.raises(ValueError, match="exclude each other"):
+        env.forgive_contacts(2)
+    env.block_contacts(None)  # off again: the next contact ends its episode
+    for _ in range(40):
+        _, _, terminations, _, infos = env.step(direction)
+        touched = infos["picker"]["reward_terms"]["collision"] == env.config.rewards.k_obs
+        assert bool(terminations["picker"][touched].all())
+
+
 def test_without_forgiven_contacts_the_first_contact_ends_the_episode():
     env = multipick.make_vec_env("pick", num_envs=64, seed=5, max_steps=200)
     direction = torch.rand(64, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1

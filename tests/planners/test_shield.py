@@ -53,6 +53,19 @@ def test_the_shield_turns_every_pick_collision_into_a_safe_move():
         assert torch.equal(plain[key][untouched], shielded[key][untouched]), key
 
 
+def test_a_shield_that_stands_still_plays_the_episodes_of_blocked_training_moves():
+    shielded_env = fresh_env("pick", 12, max_steps=30)
+    shield = SafetyShield(shielded_env, reckless_actor, ShieldConfig(candidates=0))
+    shielded = run_episodes(shielded_env, shield, act_on_running=True).stats["picker"]
+    blocking_env = fresh_env("pick", 12, max_steps=30)
+    blocking_env.block_contacts(-0.5)  # as --train block_contacts trains
+    blocked = run_episodes(blocking_env, lambda obs, env_ids: reckless_actor(obs), act_on_running=True).stats["picker"]
+    assert (shield.interventions > 0).any()
+    for key in ("success", "collided", "steps", "path_length", "goal", "obstacle", "time"):
+        assert torch.equal(shielded[key], blocked[key]), key
+    assert torch.equal(blocked["collision"], -0.5 * shield.interventions.double())  # what the blocked moves cost
+
+
 def test_a_safe_policy_passes_the_shield_unchanged():
     env = fresh_env("dual", 4)
     shield = SafetyShield(env, lambda obs, env_ids: {agent: torch.zeros(4, env.action_dim) for agent in env.agents})
@@ -65,7 +78,7 @@ def test_a_safe_policy_passes_the_shield_unchanged():
     "argv, message",
     [
         (["evaluate", "--planner", "policy+shield"], "--planner policy+shield needs --checkpoint"),
-        (["evaluate", "--planner", "apf", "--shield", "candidates=0"], "candidates=0 is out of range"),
+        (["evaluate", "--planner", "apf", "--shield", "candidates=-1"], "candidates=-1 is out of range"),
         (["evaluate", "--planner", "apf", "--shield", "radius=1"], "--shield radius: unknown field; allowed: candidates"),
         (["evaluate", "--pipeline", "--planner", "policy+shield"], "--pipeline takes --planner policy, rrt-connect or apf"),
     ],

@@ -131,23 +131,39 @@ def test_an_episode_recorded_under_an_obstacle_limit_re_simulates_under_it(tmp_p
     assert verify_episodes(episodes, make_env)
 
 
-def test_an_episode_recorded_with_forgiven_and_cheaper_contacts_re_simulates_with_them(tmp_path):
-    path = tmp_path / "forgiving.rrd"
-    env = multipick.make_vec_env("pick", num_envs=16, seed=5, max_steps=120)
-    env.forgive_contacts(2)  # as a training run with forgive_contacts and a collision ramp does
-    env.scale_collisions(0.5, restart=True)
+def record_pushing_episodes(path, env, max_steps: int) -> list:
+    """Records one episode per world of ``env`` (16 ``pick`` worlds), each pushing one way, and reads them back."""
     env.autoreset = False
     direction = torch.rand(16, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
-    recording = EpisodeFile(path, {"kind": "play", "task": "pick", "overrides": {"max_steps": 120}})
+    recording = EpisodeFile(path, {"kind": "play", "task": "pick", "overrides": {"max_steps": max_steps}})
     recording.watch(env)
     run_episodes(env, lambda observations: {"picker": direction})
     recording.close()
-    episodes = read_episodes([path])
+    return read_episodes([path])
+
+
+def test_an_episode_recorded_with_forgiven_and_cheaper_contacts_re_simulates_with_them(tmp_path):
+    env = multipick.make_vec_env("pick", num_envs=16, seed=5, max_steps=120)
+    env.forgive_contacts(2)  # as a training run with forgive_contacts and a collision ramp does
+    env.scale_collisions(0.5, restart=True)
+    episodes = record_pushing_episodes(tmp_path / "forgiving.rrd", env, 120)
     assert [(episode.contacts_forgiven, episode.collision_share) for episode in episodes] == [(2, 0.5)] * 16
     assert sum(int((episode.reward_terms[:, 0, 3] < 0).sum()) for episode in episodes) > 16  # contacts forgiven
     assert verify_episodes(episodes, make_env) == []
     for episode in episodes:  # re-simulated with the first contact ending it, they differ
         episode.contacts_forgiven, episode.collision_share = 0, 1.0
+    assert verify_episodes(episodes, make_env)
+
+
+def test_an_episode_recorded_with_blocked_moves_re_simulates_with_them(tmp_path):
+    env = multipick.make_vec_env("pick", num_envs=16, seed=5, max_steps=80)
+    env.block_contacts(-0.5)  # as a training run with block_contacts does
+    episodes = record_pushing_episodes(tmp_path / "blocking.rrd", env, 80)
+    assert [episode.blocked_move_cost for episode in episodes] == [-0.5] * 16
+    assert sum(int((episode.reward_terms[:, 0, 3] == -0.5).sum()) for episode in episodes) > 16  # moves blocked
+    assert verify_episodes(episodes, make_env) == []
+    for episode in episodes:  # re-simulated with the first contact ending it, they differ
+        episode.blocked_move_cost = None
     assert verify_episodes(episodes, make_env)
 
 

@@ -125,6 +125,21 @@ def test_a_task_trains_on_its_own_defaults_unless_told_otherwise(tmp_path):
     assert config().max_std == dual.max_std  # dual is the default task
     assert (pick.entropy_coef, pick.max_std, pick.final_std, pick.std_decay_iterations) == (0.005, 1.0, 0.4, 200)
     assert (pick.replay_failed, dual.replay_failed) == (3, 0)
+    assert (pick.block_contacts, dual.block_contacts) == (None, -5.0)
     assert pick.learning_epochs == 4  # the project-wide default
     changed = config("--task", "dual", "--train", "final_std=0.5", "--train", "entropy_coef=0.001", "--train", "learning_epochs=3")
     assert (changed.final_std, changed.entropy_coef, changed.max_std, changed.learning_epochs) == (0.5, 0.001, 1.0, 3)
+
+
+def test_a_policy_trained_with_blocked_contacts_is_pointed_to_the_shield(tmp_path, capsys):
+    root = tmp_path / "logs"
+    argv = ["train", "--task", "pick", "--iterations", "1", "--log-root", str(root), "--run", "blocked", *TINY,
+            "--train", "block_contacts=-5", "--record-every", "0"]  # fmt: skip
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "--planner policy,policy+shield --episodes 1000" in out
+    assert main(["evaluate", "--checkpoint", str(root / "blocked"), "--episodes", "4"]) == 0
+    assert "made to run behind the shield" in capsys.readouterr().out
+    assert main(["train", "--task", "pick", "--iterations", "1", "--log-root", str(root), "--run", "bad", *TINY,
+                 "--train", "block_contacts=2"]) == 2  # fmt: skip
+    assert "block_contacts=2" in capsys.readouterr().err

@@ -51,3 +51,15 @@ def test_learns_nothing_in_eval_mode_or_past_until():
     mean = capped._mean.clone()
     capped.update(observations(100, 8))
     assert capped.count == 100 and torch.equal(capped._mean, mean)
+
+
+def test_the_compiled_statistics_are_the_eager_ones():
+    eager, compiled = FusedNormalization(5), FusedNormalization(5)
+    compiled.compile_moments()
+    for seed in (4, 5):
+        batch = observations(2048, seed)
+        eager.update(batch)
+        compiled.update(batch)
+    spread = eager._std
+    assert ((compiled._mean - eager._mean) / spread).abs().max() < 1e-5
+    assert ((compiled._std - eager._std) / spread).abs().max() < 1e-4

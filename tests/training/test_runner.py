@@ -1,5 +1,6 @@
 """Training behaviour on tiny budgets: the loss moves, checkpoints round-trip, resume counts on, ranks agree."""
 
+import io
 import json
 
 import pytest
@@ -12,7 +13,9 @@ from multipick.training.checkpoint import (
     read_checkpoint,
     resolve_checkpoint,
 )
+from multipick.training.progress import Progress
 from multipick.training.run import run_training
+from multipick.training.validation import Validation
 
 
 def test_training_changes_the_policy_and_reports_losses(tiny_config):
@@ -292,25 +295,55 @@ def test_the_rollout_runs_its_network_passes_in_the_precision_asked_for(tiny_con
     assert all(torch.isfinite(torch.tensor(list(record["losses"].values()))).all() for record in summary["history"])
 
 
+class SettingWatcher:
+    """A training observer that notes one setting of the training worlds after every iteration."""
+
+    def __init__(self, vec, setting: str, seen: dict):
+        self.vec, self.setting, self.seen = vec, setting, seen
+
+    def on_iteration(self, record):
+        self.seen["train"] = getattr(self.vec, self.setting)
+
+    def close(self):
+        pass
+
+
 def test_a_run_forgives_the_training_contacts_it_is_told_to(tiny_config):
     seen = {}
-
-    class ContactWatcher:  # how many contacts a training episode survives
-        def __init__(self, vec):
-            self.vec = vec
-
-        def on_iteration(self, record):
-            seen["train"] = self.vec.contacts_forgiven
-
-        def close(self):
-            pass
-
-    watch = lambda config, vec, rank, run_dir, first: ContactWatcher(vec)  # noqa: E731
+    watch = lambda config, vec, rank, run_dir, first: SettingWatcher(vec, "contacts_forgiven", seen)  # noqa: E731
     config = tiny_config(iterations=2, forgive_contacts=3)
     summary = run_training(config, quiet=True, observer_factory=watch)
     assert seen["train"] == 3 and summary["history"][-1]["iteration"] == 2
     with pytest.raises(ValueError, match="forgive_contacts=-2 is out of range"):
         run_training(tiny_config(forgive_contacts=-2, run_name="negative"), quiet=True)
+
+
+def test_a_run_blocks_the_training_and_validation_contacts_it_is_told_to(tiny_config, monkeypatch):
+    seen = {}
+    validations = []
+    run_validation = Validation.run
+
+    def watched_run(self, actor, agents):  # the validation worlds block contacts as training does
+        summary = run_validation(self, actor, agents)
+        validations.append(self._env.blocked_move_cost)
+        return summary
+
+    monkeypatch.setattr(Validation, "run", watched_run)
+    watch = lambda config, vec, rank, run_dir, first: SettingWatcher(vec, "blocked_move_cost", seen)  # noqa: E731
+    summary = run_training(tiny_config(block_contacts=-0.5), quiet=True, observer_factory=watch)
+    assert seen["train"] == -0.5 and summary["history"][-1]["iteration"] == 2
+    assert validations and set(validations) == {-0.5}
+    for record in summary["history"]:  # moves blocked per episode, from what they cost
+        terms = record["reward_terms"]["picker"]
+        assert record["blocked_moves"] == pytest.approx(terms["collision"] / -0.5, nan_ok=True)
+        assert record["collision_rate"] == 0.0 or record["episodes"] == 0
+    line = io.StringIO()
+    Progress(line, every=1).update(summary["history"][-1], 2, None)
+    assert "blocked" in line.getvalue() and "collision" not in line.getvalue()
+    with pytest.raises(ValueError, match="block_contacts=1.0 is out of range"):
+        run_training(tiny_config(block_contacts=1.0, run_name="positive"), quiet=True)
+    with pytest.raises(ValueError, match="exclude each other"):
+        run_training(tiny_config(block_contacts=-1.0, forgive_contacts=2, run_name="both"), quiet=True)
 
 
 def test_a_run_ramps_what_a_training_contact_costs(tiny_config):
