@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing
+import os
+import platform
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -57,6 +61,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH")
 
 
+def machine_description(device: str) -> dict:
+    """What the figures were measured on: the processor (or CUDA card), its cores and whether it
+    computes bfloat16 natively (the training update runs in bfloat16 only where it does)."""
+    from multipick.training.config import native_bfloat16
+
+    if torch.device(device).type == "cuda":
+        name = torch.cuda.get_device_name(torch.device(device))
+    else:
+        name = platform.processor() or platform.machine()
+        with contextlib.suppress(OSError):
+            for line in Path("/proc/cpuinfo").read_text().splitlines():
+                if line.startswith("model name"):
+                    name = line.split(":", 1)[1].strip()
+                    break
+    return {"device": device, "processor": name, "cpu_cores": os.cpu_count(), "native_bfloat16": native_bfloat16(device)}
+
+
 def run(args: argparse.Namespace) -> int:
     """Measures every configuration and prints a table."""
     try:
@@ -90,6 +111,9 @@ def run(args: argparse.Namespace) -> int:
     if modes and len(obstacle_counts) > 1:
         raise ValueError(f"--{modes[0]} takes one --obstacles count")
     args.obstacles = obstacle_counts[0] if modes else obstacle_counts
+    machine = machine_description(args.device)
+    print(f"measured on {machine['processor']} ({machine['cpu_cores']} cores), bfloat16 "
+          f"{'native' if machine['native_bfloat16'] else 'emulated'}")  # fmt: skip
     if args.recording:
         return bench_recording(args, tasks)
     if args.training:
@@ -373,10 +397,9 @@ def measure_single(task: str, obstacles: int, seconds: float, threads: int | Non
 
 
 def write_json(path: str, result: dict) -> None:
-    """Writes JSON atomically (see :mod:`multipick.files`) and says where."""
-    from pathlib import Path
-
+    """Writes JSON atomically (see :mod:`multipick.files`), with the machine it was measured on, and says where."""
     from multipick.files import atomic_write_text
 
+    result = {"machine": machine_description(result.get("device", "cpu")), **result}
     atomic_write_text(json.dumps(result, indent=2) + "\n", path)
     print(f"wrote {Path(path)}")

@@ -55,6 +55,7 @@ def measure_training_run(
             raise RuntimeError(f"multipick train --workers {workers} failed: {tail[0]}")
         history = json.loads((Path(root) / "bench" / "progress.json").read_text())
         config = json.loads((Path(root) / "bench" / "config.json").read_text())
+        summary = json.loads((Path(root) / "bench" / "summary.json").read_text())
     timed = history[SKIPPED_ITERATIONS:] or history
     collect = float(np.median([r["collect_seconds"] for r in timed]))
     update = float(np.median([r["update_seconds"] for r in timed]))
@@ -64,7 +65,7 @@ def measure_training_run(
         "steps_per_env": config["steps_per_env"], "iterations_timed": len(timed),
         "collect_seconds": collect, "update_seconds": update, "env_steps_per_s": env_steps,
         "agent_steps_per_s": env_steps * agents, "update_share": update / (collect + update),
-        "mixed_precision": config["mixed_precision"], "rollout_bfloat16": config.get("rollout_bfloat16", False),
+        "mixed_precision": summary["update_bfloat16"], "rollout_bfloat16": config.get("rollout_bfloat16", False),
         "compile_networks": config.get("compile_networks", False),
         "learning_epochs": config["learning_epochs"],
         "mini_batches": config["mini_batches"],

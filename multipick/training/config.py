@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+import torch
+
 from multipick.configuration import check_choice, check_range
 from multipick.training.collision_ramp import CollisionRamp
 from multipick.training.curriculum import ObstacleCurriculum
@@ -16,6 +18,16 @@ VALIDATION_ROWS = 2048
 """Default (scene, agent) rows of the validation at every checkpoint: enough scenes to tell 98.5 % from 99 %."""
 POLICIES = ("shared", "per-role")
 """One policy for every agent (with a role input), or one policy network per role."""
+
+
+def native_bfloat16(device: str) -> bool:
+    """Whether ``device`` computes bfloat16 in hardware: a CUDA card that supports it, or a CPU with
+    AVX-512 BF16 or AMX. Elsewhere bfloat16 is emulated, and a ``dual`` update takes 2.7 times longer
+    in it than in float32 (a CPU with AVX-512 but neither)."""
+    if torch.device(device).type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    cpu = torch.cpu
+    return any(getattr(cpu, probe, lambda: False)() for probe in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"))
 
 
 @dataclass
@@ -94,8 +106,8 @@ class TrainConfig:
     """Train as behind a safety shield: a move that would touch something is not made (the arms stand still), the arm pays this (≤ 0) instead of ``k_obs`` and the episode goes on; evaluate with ``--planner policy+shield``. None: a contact ends the episode."""
     clipped_value_loss: bool = True
     """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
-    mixed_precision: bool = True
-    """Run the update's network passes in bfloat16 (rsl-rl's autocast); the losses and optimiser stay float32."""
+    mixed_precision: bool | None = None
+    """Run the update's network passes in bfloat16 (rsl-rl's autocast; the losses and optimiser stay float32); None: where the device computes bfloat16 natively (``native_bfloat16``)."""
     rollout_bfloat16: bool = False
     """Run the rollout's policy and value passes in bfloat16 too (autocast): about twice as fast on CPUs with bfloat16 units, but pick trained with it reached 98.7 % against 99.3 % (one run each); off by default."""
     save_interval: int = 10
@@ -200,8 +212,13 @@ class TrainConfig:
             num_obstacles, self.curriculum_obstacles, self.curriculum_success, max_steps, self.steps_per_env
         )
 
-    def rsl_rl(self) -> dict:
-        """The ``train_cfg`` dictionary of rsl-rl's ``OnPolicyRunner`` for this run."""
+    def update_in_bfloat16(self, device: str) -> bool:
+        """Whether the update's network passes run in bfloat16 on ``device``: ``mixed_precision``, or
+        where it is None, whether the device computes bfloat16 natively."""
+        return native_bfloat16(device) if self.mixed_precision is None else self.mixed_precision
+
+    def rsl_rl(self, device: str = "cpu") -> dict:
+        """The ``train_cfg`` dictionary of rsl-rl's ``OnPolicyRunner`` for this run on ``device``."""
         model = "multipick.training.models:" + ("PerRoleMLPModel" if self.policy == "per-role" else "MultipickMLPModel")
         common = {"hidden_dims": list(self.hidden_dims), "activation": self.activation, "obs_normalization": True}
         return {
@@ -231,7 +248,7 @@ class TrainConfig:
                 "use_clipped_value_loss": self.clipped_value_loss,
                 "schedule": "adaptive",
                 "desired_kl": self.desired_kl,
-                "use_mixed_precision": self.mixed_precision,
+                "use_mixed_precision": self.update_in_bfloat16(device),
             },
             "check_for_nan": True,
             "logger": "tensorboard",

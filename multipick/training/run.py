@@ -72,7 +72,7 @@ def run_training(
     vec.block_contacts(config.block_contacts)
     env = AgentRowsEnv(vec)
     curriculum = config.obstacle_curriculum(vec.world.scene.num_obstacles, vec.config.max_steps)
-    train_cfg = config.rsl_rl()
+    train_cfg = config.rsl_rl(device)
     if config.policy == "per-role":
         start, stop = dict((name, (a, b)) for name, a, b in vec.observer.agent_layout())["role"]
         for model in ("actor", "critic"):
@@ -117,6 +117,7 @@ def run_training(
         for observer in runner.observers:
             observer.close()
     summary["run_dir"] = str(run_dir)
+    summary["update_bfloat16"] = train_cfg["algorithm"]["use_mixed_precision"]  # mixed_precision as resolved here
     if workers.rank == 0:
         history_path = run_dir / "progress.json"
         earlier = json.loads(history_path.read_text()) if checkpoint is not None and history_path.is_file() else []

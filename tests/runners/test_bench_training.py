@@ -1,7 +1,9 @@
 """multipick bench --training: a real (tiny) training run per worker count, timed from its progress."""
 
 import json
+import os
 
+from multipick.training.config import native_bfloat16
 from runners.bench_training import SKIPPED_ITERATIONS, measure_training_run
 from runners.cli import main
 
@@ -10,6 +12,7 @@ def test_one_worker_run_reports_collect_update_and_agent_steps():
     row = measure_training_run("pick", workers=1, iterations=1, device="cpu", compile=False, train=["learning_epochs=1"])
     assert (row["learning_epochs"], row["mini_batches"]) == (1, 4)  # the --train field reached the run
     assert row["compile_networks"] is False  # compile=False is an eager run, networks included
+    assert row["mixed_precision"] is native_bfloat16("cpu")  # the default, as resolved on this machine
     assert row["iterations_timed"] == 1 and row["workers"] == 1 and row["agents"] == 1
     assert row["collect_seconds"] > 0 and row["update_seconds"] > 0
     assert row["agent_steps_per_s"] == row["env_steps_per_s"] > 0
@@ -41,3 +44,6 @@ def test_bench_training_table_and_json(tmp_path, capsys, monkeypatch):
     out = capsys.readouterr().out
     assert "end-to-end training" in out and "1,003" in out and "75%" in out and "--train learning_epochs=3" in out
     assert json.loads(report.read_text())["train"] == ["learning_epochs=3"]
+    machine = json.loads(report.read_text())["machine"]  # what the figures were measured on
+    assert machine["cpu_cores"] == os.cpu_count() and machine["processor"] and machine["native_bfloat16"] is native_bfloat16("cpu")
+    assert f"measured on {machine['processor']}" in out

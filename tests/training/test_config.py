@@ -1,8 +1,9 @@
 """The training configuration's translation into rsl-rl's ``train_cfg``."""
 
 import pytest
+import torch
 
-from multipick.training.config import TrainConfig
+from multipick.training.config import TrainConfig, native_bfloat16
 
 
 @pytest.mark.parametrize("clipped", [True, False])
@@ -10,3 +11,15 @@ def test_value_clip_and_passes_reach_ppo(clipped):
     algorithm = TrainConfig(clipped_value_loss=clipped, learning_epochs=2, mini_batches=8).rsl_rl()["algorithm"]
     assert algorithm["use_clipped_value_loss"] is clipped
     assert (algorithm["num_learning_epochs"], algorithm["num_mini_batches"]) == (2, 8)
+
+
+def test_the_update_runs_in_bfloat16_where_the_device_computes_it_natively(monkeypatch):
+    for native in (True, False):
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda native=native: native, raising=False)
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+        assert native_bfloat16("cpu") is native
+        assert TrainConfig().rsl_rl("cpu")["algorithm"]["use_mixed_precision"] is native
+        for asked in (True, False):  # an explicit setting wins over the hardware
+            assert TrainConfig(mixed_precision=asked).rsl_rl("cpu")["algorithm"]["use_mixed_precision"] is asked
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
+    assert native_bfloat16("cpu")  # AMX alone is native too
