@@ -6,6 +6,8 @@ success definition: the environment decides every outcome. RRT-Connect plans eac
 before the episode (its planning time is its decision time) and a :class:`PathFollower` plays it;
 the potential field and the policy choose every step. ``policy+shield`` is the policy behind a
 :class:`SafetyShield`: a move that would touch something is replaced by the closest safe one.
+``policy+shield+rrt`` adds a :class:`PlannerFallback` behind the shield: a world whose policy
+stops getting closer to its target follows an RRT-Connect path from there.
 """
 
 from __future__ import annotations
@@ -20,15 +22,18 @@ import multipick
 from multipick.env.episodes import EpisodeResults, run_episodes
 from multipick.env.vec_env import VecEnv
 from multipick.planners.configuration_space import ArmSpace
+from multipick.planners.fallback import FallbackConfig, PlannerFallback
 from multipick.planners.follower import PathFollower
 from multipick.planners.potential_field import PotentialField, PotentialFieldConfig
 from multipick.planners.rrt_connect import RRTConnect, RRTConnectConfig
 from multipick.planners.shield import SafetyShield, ShieldConfig
 
-METHODS = ("policy", "policy+shield", "rrt-connect", "apf")
+METHODS = ("policy", "policy+shield", "policy+shield+rrt", "rrt-connect", "apf")
 """What ``multipick evaluate --planner`` runs."""
-POLICY_METHODS = ("policy", "policy+shield")
-"""Methods that drive a trained policy (they need a checkpoint and solve any task)."""
+POLICY_METHODS = ("policy", "policy+shield", "policy+shield+rrt")
+"""Methods that drive a trained policy (they need a checkpoint; the first two solve any task)."""
+FALLBACK_METHODS = ("policy+shield+rrt",)
+"""Policy methods that fall back on RRT-Connect where the policy stalls (one arm, one target: :data:`PLANNER_TASKS`)."""
 PLANNER_TASKS = ("pick",)
 """Tasks the planners solve: one arm to one target."""
 # Worlds stepped at once; more episodes run in several batches.
@@ -92,6 +97,7 @@ def evaluate_method(
     rrt: RRTConnectConfig | None = None,
     apf: PotentialFieldConfig | None = None,
     shield: ShieldConfig | None = None,
+    fallback: FallbackConfig | None = None,
 ) -> dict:
     """One method on ``episodes`` scenes from ``seed``: the ``evaluate`` figures plus path and timing detail.
 
@@ -103,6 +109,7 @@ def evaluate_method(
         rrt: RRT-Connect settings (default ones when None).
         apf: Potential-field settings (default ones when None).
         shield: Safety-shield settings of ``policy+shield`` (default ones when None).
+        fallback: When ``policy+shield+rrt`` falls back on RRT-Connect (default settings when None).
 
     Returns:
         The summary of :meth:`EpisodeResults.summary`, with ``method``, ``tool_path_m_success``
@@ -119,6 +126,7 @@ def evaluate_method(
     check_method(method, task, policy)
     overrides = dict(overrides or {})
     parts, joint_paths, plan_times, no_path, causes, shielded = [], [], [], 0, CollisionCauses(), []
+    fallbacks, fallback_seconds = [], 0.0
     for first in range(0, episodes, BATCH):
         count = min(BATCH, episodes - first)
         env = multipick.make_vec_env(task, num_envs=count, seed=seed + first, device=device, **overrides)
@@ -127,7 +135,7 @@ def evaluate_method(
             policy.check_env(env)
         if recording is not None:
             recording.watch(env)
-        act, plans = method_actor(method, env, policy, rrt, apf, shield=shield)
+        act, plans = method_actor(method, env, policy, rrt, apf, shield=shield, fallback=fallback)
         plan_times += [plan.seconds for plan in plans]
         no_path += sum(plan.waypoints is None for plan in plans)
         joint = JointPath(env)
@@ -136,6 +144,9 @@ def evaluate_method(
         joint_paths.append(joint.length.cpu())
         if isinstance(act, SafetyShield):
             shielded.append(act.interventions.cpu())
+        if isinstance(act, SafetyShield) and isinstance(act.act, PlannerFallback):
+            fallbacks.append(act.act.fallbacks.cpu())
+            fallback_seconds += act.act.planning_seconds
     results = EpisodeResults.concatenate(parts)
     agents = tuple(results.stats)
     summary = results.summary(agents)
@@ -153,10 +164,11 @@ def evaluate_method(
         planning_ms_per_target=1e3 * planning / episodes,
         decision_ms_per_target=1e3 * (planning + results.decision_seconds) / episodes,
         first_move_ms=(1e3 * statistics.median(plan_times) if plan_times
-                       else first_move_latency(method, task, seed, overrides, device, policy, apf, shield)),  # fmt: skip
+                       else first_move_latency(method, task, seed, overrides, device, policy, apf, shield, fallback)),  # fmt: skip
         no_path=no_path,
         collision_causes=causes.shares(episodes),
         **shield_figures(torch.cat(shielded) if shielded else None),
+        **fallback_figures(torch.cat(fallbacks) if fallbacks else None, fallback_seconds),
         per_episode={"success": success.tolist(), "tool_path_m": tool_path.tolist(), "joint_path_rad": joint_path.tolist()},
     )
     return summary
@@ -166,14 +178,15 @@ def check_method(method: str, task: str, policy=None) -> None:
     """Raises a one-line ``ValueError`` unless ``method`` can drive ``task`` (the policy needs a checkpoint)."""
     if method not in METHODS:
         raise ValueError(f"--planner {method!r} is not a method; allowed: {', '.join(METHODS)}")
-    if method not in POLICY_METHODS and task not in PLANNER_TASKS:
+    if (method not in POLICY_METHODS or method in FALLBACK_METHODS) and task not in PLANNER_TASKS:
         raise ValueError(f"--planner {method} plans for one arm and one target; allowed tasks: {', '.join(PLANNER_TASKS)}")
     if method in POLICY_METHODS and policy is None:
         raise ValueError(f"--planner {method} needs --checkpoint PATH")
 
 
 def method_actor(
-    method: str, env: VecEnv, policy=None, rrt=None, apf=None, avoid_flexible: bool | None = None, shield=None
+    method: str, env: VecEnv, policy=None, rrt=None, apf=None, avoid_flexible: bool | None = None, shield=None,
+    fallback=None,
 ):
     """What drives ``env``'s worlds for ``method``, and the RRT-Connect plans it follows (none for the others).
 
@@ -181,11 +194,14 @@ def method_actor(
         avoid_flexible: Whether the planners treat flexible obstacles as obstacles; None keeps the
             potential field's own setting and plans RRT-Connect around every obstacle.
         shield: :class:`ShieldConfig` of ``policy+shield`` (default settings when None).
+        fallback: :class:`FallbackConfig` of ``policy+shield+rrt`` (default settings when None).
 
     Returns:
         ``(act, plans)``: an actor for :func:`run_episodes` (the policy methods' decide for the
         worlds still running, ``act(observations, env_ids)``) and a list of :class:`PlannedPath`.
     """
+    if method in FALLBACK_METHODS:
+        return SafetyShield(env, PlannerFallback(env, policy, fallback, rrt), shield), []
     if method in POLICY_METHODS:
         return (policy if method == "policy" else SafetyShield(env, policy, shield)), []
     if method == "apf":
@@ -214,13 +230,13 @@ def plan_paths(env: VecEnv, config: RRTConnectConfig | None, avoid_flexible: boo
     return plans
 
 
-def first_move_latency(method, task, seed, overrides, device, policy=None, apf=None, shield=None) -> float:
+def first_move_latency(method, task, seed, overrides, device, policy=None, apf=None, shield=None, fallback=None) -> float:
     """Median wall time of one decision for a single world (ms): what a robot waits before each move."""
     env = multipick.make_vec_env(task, num_envs=1, seed=seed, device=device, **overrides)
     env.autoreset = False
     if method in POLICY_METHODS:
         obs = env.observations()
-        act, _ = method_actor(method, env, policy, shield=shield)
+        act, _ = method_actor(method, env, policy, shield=shield, fallback=fallback)
         decide = lambda: act(obs)  # noqa: E731
     else:
         field = PotentialField(env, apf)
@@ -232,6 +248,17 @@ def first_move_latency(method, task, seed, overrides, device, policy=None, apf=N
         decide()
         times.append(time.perf_counter() - tic)
     return 1e3 * statistics.median(times)
+
+
+def fallback_figures(fell_back: torch.Tensor | None, seconds: float) -> dict:
+    """The share of episodes that fell back on RRT-Connect and the planning time per target, from
+    the per-world flags ``(episodes,)`` and the planning seconds; nothing for a method without it."""
+    if fell_back is None:
+        return {}
+    return {
+        "fallback_episode_rate": fell_back.double().mean().item(),
+        "fallback_planning_ms_per_target": 1e3 * seconds / max(1, fell_back.numel()),
+    }
 
 
 def shield_figures(interventions: torch.Tensor | None) -> dict:
@@ -265,12 +292,12 @@ def format_comparison(results: list[dict], common: dict) -> str:
     lines = [
         f"{first['task']} on {first['episodes']} scenes from seed {first['seed']} (same scenes, collision model, "
         "step limit and success test for every method)",
-        f"  {'method':<15}{'success':>9}{'collision':>11}{'timeout':>9}{'steps':>8}{'tool m':>9}{'joint rad':>11}"
+        f"  {'method':<19}{'success':>9}{'collision':>11}{'timeout':>9}{'steps':>8}{'tool m':>9}{'joint rad':>11}"
         f"{'decide ms/target':>18}{'first move ms':>15}",
     ]
     for r in results:
         lines.append(
-            f"  {r['method']:<15}{r['success_rate']:>9.1%}{r['collision_rate']:>11.1%}{r['timeout_rate']:>9.1%}"
+            f"  {r['method']:<19}{r['success_rate']:>9.1%}{r['collision_rate']:>11.1%}{r['timeout_rate']:>9.1%}"
             f"{r['mean_steps']:>8.1f}{format_number(r['tool_path_m_success'], '9.3f')}{format_number(r['joint_path_rad_success'], '11.3f')}"
             f"{r['decision_ms_per_target']:>18.3f}{r['first_move_ms']:>15.3f}"
         )
@@ -279,6 +306,9 @@ def format_comparison(results: list[dict], common: dict) -> str:
         if "shielded_steps_per_episode" in r:
             lines.append(f"  {r['method']}: {r['shielded_steps_per_episode']:.2f} moves replaced per episode, "
                          f"in {r['shielded_episode_rate']:.1%} of the episodes")  # fmt: skip
+        if "fallback_episode_rate" in r:
+            lines.append(f"  {r['method']}: RRT-Connect took over {r['fallback_episode_rate']:.1%} of the episodes "
+                         f"(planning {r['fallback_planning_ms_per_target']:.3f} ms per target, inside the decision time)")  # fmt: skip
     if len(results) > 1:
         lines.append(f"  on the {common['episodes']} scenes every method solved:")
         reference = common.get("rrt-connect")
@@ -289,7 +319,7 @@ def format_comparison(results: list[dict], common: dict) -> str:
                 ratio = (f"   vs rrt-connect: tool {row['tool_path_m'] / reference['tool_path_m'] - 1:+.1%}, "
                          f"joint {row['joint_path_rad'] / reference['joint_path_rad'] - 1:+.1%}")  # fmt: skip
             lines.append(
-                f"  {r['method']:<15}tool {format_number(row['tool_path_m'], '.3f')} m   joint "
+                f"  {r['method']:<19}tool {format_number(row['tool_path_m'], '.3f')} m   joint "
                 f"{format_number(row['joint_path_rad'], '.3f')} rad{ratio}"
             )
     return "\n".join(lines)

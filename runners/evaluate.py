@@ -15,6 +15,7 @@ from pathlib import Path
 from multipick.env.vec_env import REWARD_TERMS
 from multipick.planners.potential_field import PotentialFieldConfig
 from multipick.planners.rrt_connect import RRTConnectConfig
+from multipick.planners.fallback import FallbackConfig
 from multipick.planners.shield import ShieldConfig
 from multipick.training.checkpoint import Policy, checkpoints
 from multipick.training.validation import VALIDATION_SEED_BASE
@@ -54,6 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--shield", action="append", default=[], metavar="FIELD=VALUE",
         help="a safety-shield setting of --planner policy+shield, e.g. --shield candidates=128 (fields: candidates, spread, seed)",
+    )
+    parser.add_argument(
+        "--fallback", action="append", default=[], metavar="FIELD=VALUE",
+        help="when --planner policy+shield+rrt hands a stalled episode to RRT-Connect, e.g. --fallback stall_steps=20 "
+        "(fields: stall_steps, min_progress)",
     )  # fmt: skip
     parser.add_argument(
         "--pipeline", action="store_true",
@@ -107,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     if args.pipeline:
         if len(methods) != 1 or args.curve or args.record:
             raise ValueError("--pipeline takes one --planner method and no --curve or --record")
-        if methods[0] == "policy+shield":
+        if methods[0] in ("policy+shield", "policy+shield+rrt"):
             raise ValueError("--pipeline takes --planner policy, rrt-connect or apf (the shield has no rigid and flexible modes)")
         result = pipeline(methods[0], args)
         print(format_pipeline(result))
@@ -234,12 +240,14 @@ def compare(methods: list[str], args: argparse.Namespace) -> dict:
     rrt = planner_settings(RRTConnectConfig, args.rrt, "--rrt")
     apf = planner_settings(PotentialFieldConfig, args.apf, "--apf")
     shield = planner_settings(ShieldConfig, args.shield, "--shield")
+    fallback = planner_settings(FallbackConfig, args.fallback, "--fallback")
     results = []
     try:
         for method in methods:
             results.append(
                 evaluate_method(
-                    method, task, args.episodes, args.seed, overrides, args.device, policy, recording, rrt, apf, shield
+                    method, task, args.episodes, args.seed, overrides, args.device, policy, recording, rrt, apf, shield,
+                    fallback,
                 )
             )
     finally:

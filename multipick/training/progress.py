@@ -101,9 +101,11 @@ class Progress:
             contacts = f"blocked {stats['blocked_moves']:5.1f}"
         else:
             contacts = f"collision {stats['collision_rate']:6.1%}"
+        outcome = f"success {stats['success_rate']:6.1%} {contacts}{placed} | reward {rewards}"
+        if stats["episodes"] == 0:  # every episode still running (they may all end together, at the time limit)
+            outcome = "no episode ended in this iteration"
         line = (
-            f"it {iteration}{total} {_clock(elapsed)} | success {stats['success_rate']:6.1%} "
-            f"{contacts}{placed} | reward {rewards} | "
+            f"it {iteration}{total} {_clock(elapsed)} | {outcome} | "
             f"{stats['env_steps_per_second']:,.0f} env-steps/s | {remaining} left"
         )
         if self.interactive:

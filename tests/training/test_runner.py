@@ -1,6 +1,5 @@
 """Training behaviour on tiny budgets: the loss moves, checkpoints round-trip, resume counts on, ranks agree."""
 
-import io
 import json
 
 import pytest
@@ -13,7 +12,6 @@ from multipick.training.checkpoint import (
     read_checkpoint,
     resolve_checkpoint,
 )
-from multipick.training.progress import Progress
 from multipick.training.run import run_training
 from multipick.training.validation import Validation
 
@@ -337,9 +335,6 @@ def test_a_run_blocks_the_training_and_validation_contacts_it_is_told_to(tiny_co
         terms = record["reward_terms"]["picker"]
         assert record["blocked_moves"] == pytest.approx(terms["collision"] / -0.5, nan_ok=True)
         assert record["collision_rate"] == 0.0 or record["episodes"] == 0
-    line = io.StringIO()
-    Progress(line, every=1).update(summary["history"][-1], 2, None)
-    assert "blocked" in line.getvalue() and "collision" not in line.getvalue()
     with pytest.raises(ValueError, match="block_contacts=1.0 is out of range"):
         run_training(tiny_config(block_contacts=1.0, run_name="positive"), quiet=True)
     with pytest.raises(ValueError, match="exclude each other"):

@@ -1,0 +1,131 @@
+"""A planner to fall back on: RRT-Connect takes over a world whose policy has stopped getting closer.
+
+A learned policy that does not collide can still fail by settling short of its target (a local
+minimum: it keeps still, or circles, until the episode runs out). :class:`PlannerFallback` watches
+the tool's distance to its target in every world; once a world has gone ``stall_steps`` steps
+without coming ``min_progress`` closer than it has ever been, it plans an RRT-Connect path from
+where the arm stands to the target and follows it to the end of the episode, one straight move
+per segment, as the ``rrt-connect`` method does. Worlds that keep making progress never plan, so
+the planner's cost falls only on the few episodes that need it. One arm, one target: ``pick``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from multipick.configuration import check_range
+from multipick.env.vec_env import VecEnv
+from multipick.planners.configuration_space import ArmSpace
+from multipick.planners.follower import WAYPOINT_REACHED
+from multipick.planners.rrt_connect import PlannedPath, RRTConnect, RRTConnectConfig
+from multipick.planners.scripted import straight_step
+
+
+@dataclass
+class FallbackConfig:
+    """When the planner takes over from the policy."""
+
+    stall_steps: int = 30
+    """Steps without getting ``min_progress`` closer to the target than ever before, after which the planner takes over."""
+    min_progress: float = 0.005
+    """Distance (m) the tool must gain on its best so far for a step to count as progress."""
+
+    def validate(self) -> None:
+        """Raises ``ValueError`` naming the first bad field."""
+        check_range("stall_steps", self.stall_steps, 1)
+        check_range("min_progress", self.min_progress, 0.0)
+
+
+class PlannerFallback:
+    """An actor that passes ``act``'s actions on until a world stalls, then follows RRT-Connect there.
+
+    Args:
+        env: The batched environment (one agent: the arm that plans); its world is read, never moved.
+        act: The actor it falls back from, ``act(observations, env_ids)`` → actions ``(m, n)`` per agent.
+        config: When to fall back.
+        rrt: RRT-Connect's settings (the defaults when None).
+
+    Attributes:
+        plans: The plan of every world that fell back, by world index (its waypoints None when none was found).
+    """
+
+    def __init__(
+        self, env: VecEnv, act: Callable, config: FallbackConfig | None = None, rrt: RRTConnectConfig | None = None
+    ):
+        if len(env.agents) != 1:
+            raise ValueError(f"the planner fallback drives one arm (task pick); this task has agents {list(env.agents)}")
+        self.env = env
+        self.act = act
+        self.config = config or FallbackConfig()
+        self.config.validate()
+        self.rrt = rrt
+        self.agent = env.agents[0]
+        self.targets = env.task.targets(env.world)[:, 0].clone()  # (B, 3) each world's target
+        self.best = self._distance()  # (B,) closest the tool has been
+        # (B,) steps taken without progress; the first call comes before any step, so it counts none
+        self.since_progress = torch.full((env.num_envs,), -1, dtype=torch.int64, device=env.device)
+        self.plans: dict[int, PlannedPath] = {}
+        self._waypoints: dict[int, tuple[torch.Tensor, int]] = {}  # world → (its path (P, n), waypoint approached)
+
+    def _distance(self) -> torch.Tensor:
+        """The tool's distance to its target in every world, ``(B,)``."""
+        return (self.env.world.tool_point[:, 0] - self.targets).norm(dim=-1)
+
+    def __call__(self, observations: dict[str, torch.Tensor], env_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """This step's actions for the worlds ``env_ids`` ``(m,)`` (default: all): the policy's, or the plan's."""
+        env = self.env
+        ids = torch.arange(env.num_envs, device=env.device) if env_ids is None else env_ids.to(env.device)
+        # Progress since the last call: a world that stalled plans once
+        distance = self._distance()[ids]
+        gained = distance < self.best[ids] - self.config.min_progress
+        self.best[ids] = torch.minimum(self.best[ids], distance)
+        self.since_progress[ids] = torch.where(gained, 0, self.since_progress[ids] + 1)
+        for world in ids[self.since_progress[ids] >= self.config.stall_steps].tolist():
+            if world not in self.plans:
+                self._plan(world)
+        # The plan for the worlds that fell back, the policy for the others
+        following = torch.tensor([world in self._waypoints for world in ids.tolist()], dtype=torch.bool, device=env.device)
+        action = torch.zeros(ids.shape[0], env.action_dim, device=env.device)  # (m, n)
+        if not bool(following.all()):
+            rows = (~following).nonzero().squeeze(-1)
+            chosen = self.act({agent: o.index_select(0, rows) for agent, o in observations.items()}, ids[rows])
+            action[rows] = chosen[self.agent].to(env.device)
+        for row in following.nonzero().squeeze(-1).tolist():
+            action[row] = self._follow(int(ids[row]))
+        return {self.agent: action}
+
+    def _plan(self, world: int) -> None:
+        """Plans world ``world``'s path from where its arm stands to its target."""
+        w = self.env.world
+        space = ArmSpace(w, world, 0)
+        start = w.q[world, 0]
+        if not bool(space.free(start[None])[0]):  # stalled within the planning margin: plan without it
+            space = ArmSpace(w, world, 0, margin=0.0)
+        plan = RRTConnect(space, self.rrt, seed=int(w.world_seed[world])).plan_to_point(start, self.targets[world])
+        self.plans[world] = plan
+        if plan.waypoints is not None:
+            self._waypoints[world] = (plan.waypoints.to(self.env.device), 0)
+
+    def _follow(self, world: int) -> torch.Tensor:
+        """World ``world``'s next straight move along its path, ``(n,)``."""
+        path, index = self._waypoints[world]
+        here = self.env.world.q[world, 0]
+        if index < path.shape[0] - 1 and bool((here - path[index]).abs().amax() < WAYPOINT_REACHED):
+            index += 1
+            self._waypoints[world] = (path, index)
+        return straight_step((path[index] - here)[None], self.env.world.action_step)[0]
+
+    @property
+    def fallbacks(self) -> torch.Tensor:
+        """Whether each world's episode fell back on the planner, ``(B,)`` bool."""
+        fell = torch.zeros(self.env.num_envs, dtype=torch.bool, device=self.env.device)
+        fell[list(self.plans)] = True
+        return fell
+
+    @property
+    def planning_seconds(self) -> float:
+        """Wall time of every plan made."""
+        return sum(plan.seconds for plan in self.plans.values())

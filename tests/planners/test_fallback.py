@@ -1,0 +1,70 @@
+"""The planner fallback: RRT-Connect takes over the worlds whose policy stops getting closer."""
+
+import pytest
+import torch
+
+import multipick
+from multipick.env.episodes import run_episodes
+from multipick.planners.fallback import FallbackConfig, PlannerFallback
+from multipick.planners.follower import PathFollower
+from runners.comparison import method_actor
+
+
+def fresh_env(task: str = "pick", num_envs: int = 4, seed: int = 11):
+    env = multipick.make_vec_env(task, num_envs=num_envs, seed=seed)
+    env.autoreset = False
+    return env
+
+
+def still_actor(obs, env_ids):
+    """Never moves: it stalls from the first step."""
+    return {"picker": torch.zeros(env_ids.shape[0], 4)}
+
+
+def test_a_stalled_world_follows_the_plan_rrt_connect_makes_from_where_it_stands():
+    env = fresh_env()
+    fallback = PlannerFallback(env, still_actor, FallbackConfig(stall_steps=10))
+    ended = run_episodes(env, fallback, act_on_running=True).stats["picker"]
+    assert fallback.fallbacks.all() and fallback.planning_seconds > 0
+    # The arm stood at its start pose, so its plan is the one rrt-connect makes before the episode
+    planned = fresh_env()
+    act, plans = method_actor("rrt-connect", planned, None)
+    alone = run_episodes(planned, act).stats["picker"]
+    for world, plan in fallback.plans.items():
+        assert (plan.waypoints is None) == (plans[world].waypoints is None)
+        if plan.waypoints is not None:
+            assert torch.equal(plan.waypoints, plans[world].waypoints)
+    assert torch.equal(ended["success"], alone["success"]) and ended["success"].any()
+    solved = alone["success"].bool()
+    assert torch.equal(ended["steps"][solved], alone["steps"][solved] + 10)  # ten steps of stalling first
+
+
+def test_a_world_that_keeps_getting_closer_never_falls_back():
+    env = fresh_env()
+    _, plans = method_actor("rrt-connect", fresh_env(), None)
+    paths = [plan.waypoints for plan in plans]
+    follower = PathFollower(env, paths, "picker")
+    fallback = PlannerFallback(env, lambda obs, env_ids: {"picker": follower.actions()["picker"][env_ids]},
+                               FallbackConfig(stall_steps=400))  # fmt: skip
+    run_episodes(env, fallback, act_on_running=True)
+    assert not fallback.fallbacks.any() and fallback.planning_seconds == 0
+
+
+def test_the_progress_that_counts_resets_the_stall():
+    env = fresh_env(num_envs=2)
+    fallback = PlannerFallback(env, still_actor, FallbackConfig(stall_steps=3, min_progress=0.0))
+    obs = env.observations()
+    for _ in range(2):
+        fallback(obs)
+    fallback.best[0] = 10.0  # as if world 0 had just come closer than ever
+    fallback(obs)
+    assert fallback.since_progress.tolist() == [0, 2] and not fallback.plans  # two steps taken, both stalled
+    fallback(obs)
+    assert fallback.since_progress.tolist() == [1, 3] and list(fallback.plans) == [1]
+
+
+def test_bad_fallback_input_is_refused():
+    with pytest.raises(ValueError, match="stall_steps=0 is out of range"):
+        PlannerFallback(fresh_env(), still_actor, FallbackConfig(stall_steps=0))
+    with pytest.raises(ValueError, match="drives one arm"):
+        PlannerFallback(fresh_env("dual"), still_actor)
