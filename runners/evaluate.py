@@ -13,9 +13,9 @@ import json
 from pathlib import Path
 
 from multipick.env.vec_env import REWARD_TERMS
+from multipick.planners.fallback import FallbackConfig
 from multipick.planners.potential_field import PotentialFieldConfig
 from multipick.planners.rrt_connect import RRTConnectConfig
-from multipick.planners.fallback import FallbackConfig
 from multipick.planners.shield import ShieldConfig
 from multipick.training.checkpoint import Policy, checkpoints
 from multipick.training.validation import VALIDATION_SEED_BASE
