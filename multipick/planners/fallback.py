@@ -28,9 +28,9 @@ from multipick.planners.scripted import straight_step
 class FallbackConfig:
     """When the planner takes over from the policy."""
 
-    stall_steps: int = 30
+    stall_steps: int = 60
     """Steps without getting ``min_progress`` closer to the target than ever before, after which the planner takes over."""
-    min_progress: float = 0.005
+    min_progress: float = 0.001
     """Distance (m) the tool must gain on its best so far for a step to count as progress."""
 
     def validate(self) -> None:

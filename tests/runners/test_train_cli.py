@@ -39,7 +39,7 @@ def test_evaluate_prints_a_table_and_writes_json(trained_run, tmp_path, capsys):
 def test_evaluate_compares_the_policy_alone_and_behind_the_shield(trained_run, tmp_path, capsys):
     out_file = tmp_path / "compare.json"
     argv = ["evaluate", "--checkpoint", str(trained_run), "--planner", "policy,policy+shield,policy+shield+rrt",
-            "--episodes", "6", "--shield", "candidates=8", "--json", str(out_file)]  # fmt: skip
+            "--episodes", "6", "--shield", "candidates=8", "--fallback", "stall_steps=10", "--json", str(out_file)]  # fmt: skip
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "moves replaced per episode" in out and "RRT-Connect took over" in out
