@@ -69,11 +69,12 @@ class SafetyShield:
         env, world = self.env, self.env.world
         ids = torch.arange(env.num_envs, device=env.device) if env_ids is None else env_ids.to(env.device)
         proposed = self.act(observations, ids)
-        action = torch.stack([proposed[agent].to(env.device) for agent in env.agents], dim=1).clamp(-1.0, 1.0)  # (m, A, n)
-        blocked = world.contact_if_moved(action.unsqueeze(1), ids).any(dim=-1).squeeze(1).nonzero().squeeze(-1)  # (j,)
-        if blocked.numel() > 0:
-            action[blocked] = self.safe_alternatives(action[blocked], ids[blocked])
-            self.interventions[ids[blocked]] += 1
+        with torch.inference_mode():  # no autograd bookkeeping: the test launches many small operations
+            action = torch.stack([proposed[agent].to(env.device) for agent in env.agents], dim=1).clamp(-1.0, 1.0)  # (m, A, n)
+            blocked = world.contact_if_moved(action.unsqueeze(1), ids).any(dim=-1).squeeze(1).nonzero().squeeze(-1)  # (j,)
+            if blocked.numel() > 0:
+                action[blocked] = self.safe_alternatives(action[blocked], ids[blocked])
+                self.interventions[ids[blocked]] += 1
         return {agent: action[:, a] for a, agent in enumerate(env.agents)}
 
     def safe_alternatives(self, action: torch.Tensor, env_ids: torch.Tensor) -> torch.Tensor:
