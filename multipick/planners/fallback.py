@@ -3,7 +3,7 @@
 A learned policy that does not collide can still fail by settling short of its target (a local
 minimum: it keeps still, or circles, until the episode runs out). :class:`PlannerFallback` watches
 the tool's distance to its target in every world; once a world has gone ``stall_steps`` steps
-without coming ``min_progress`` closer than it has ever been, it plans an RRT-Connect path from
+without coming ``min_progress`` closer than it was at its last progress, it plans an RRT-Connect path from
 where the arm stands to the target and follows it to the end of the episode, one straight move
 per segment, as the ``rrt-connect`` method does. Worlds that keep making progress never plan, so
 the planner's cost falls only on the few episodes that need it. One arm, one target: ``pick``.
@@ -29,7 +29,7 @@ class FallbackConfig:
     """When the planner takes over from the policy."""
 
     stall_steps: int = 60
-    """Steps without getting ``min_progress`` closer to the target than ever before, after which the planner takes over."""
+    """Steps without getting ``min_progress`` closer to the target than at the last progress, after which the planner takes over."""
     min_progress: float = 0.001
     """Distance (m) the tool must gain on its best so far for a step to count as progress."""
 
@@ -64,7 +64,7 @@ class PlannerFallback:
         self.rrt = rrt
         self.agent = env.agents[0]
         self.targets = env.task.targets(env.world)[:, 0].clone()  # (B, 3) each world's target
-        self.best = self._distance()  # (B,) closest the tool has been
+        self.best = self._distance()  # (B,) the tool's distance at its last progress
         # (B,) steps taken without progress; the first call comes before any step, so it counts none
         self.since_progress = torch.full((env.num_envs,), -1, dtype=torch.int64, device=env.device)
         self.plans: dict[int, PlannedPath] = {}
@@ -81,7 +81,7 @@ class PlannerFallback:
         # Progress since the last call: a world that stalled plans once
         distance = self._distance()[ids]
         gained = distance < self.best[ids] - self.config.min_progress
-        self.best[ids] = torch.minimum(self.best[ids], distance)
+        self.best[ids] = torch.where(gained, distance, self.best[ids])  # slow but steady progress counts too
         self.since_progress[ids] = torch.where(gained, 0, self.since_progress[ids] + 1)
         for world in ids[self.since_progress[ids] >= self.config.stall_steps].tolist():
             if world not in self.plans:
