@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     if args.pipeline:
         if len(methods) != 1 or args.curve or args.record:
             raise ValueError("--pipeline takes one --planner method and no --curve or --record")
-        if methods[0] in ("policy+shield", "policy+shield+rrt"):
+        if methods[0] in POLICY_METHODS and methods[0] != "policy":
             raise ValueError("--pipeline takes --planner policy, rrt-connect or apf (the shield has no rigid and flexible modes)")
         result = pipeline(methods[0], args)
         print(format_pipeline(result))

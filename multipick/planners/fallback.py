@@ -19,9 +19,8 @@ import torch
 from multipick.configuration import check_range
 from multipick.env.vec_env import VecEnv
 from multipick.planners.configuration_space import ArmSpace
-from multipick.planners.follower import WAYPOINT_REACHED
+from multipick.planners.follower import step_along
 from multipick.planners.rrt_connect import PlannedPath, RRTConnect, RRTConnectConfig
-from multipick.planners.scripted import straight_step
 
 
 @dataclass
@@ -50,6 +49,7 @@ class PlannerFallback:
 
     Attributes:
         plans: The plan of every world that fell back, by world index (its waypoints None when none was found).
+        fallbacks: Whether each world's episode fell back on the planner, ``(B,)`` bool.
     """
 
     def __init__(
@@ -68,7 +68,9 @@ class PlannerFallback:
         # (B,) steps taken without progress; the first call comes before any step, so it counts none
         self.since_progress = torch.full((env.num_envs,), -1, dtype=torch.int64, device=env.device)
         self.plans: dict[int, PlannedPath] = {}
-        self._waypoints: dict[int, tuple[torch.Tensor, int]] = {}  # world → (its path (P, n), waypoint approached)
+        self.fallbacks = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)  # (B,) worlds that planned
+        self.following = torch.zeros_like(self.fallbacks)  # (B,) worlds that follow a path found
+        self._waypoint: dict[int, torch.Tensor] = {}  # world → the waypoint of its path approached, (1,)
 
     def _distance(self) -> torch.Tensor:
         """The tool's distance to its target in every world, ``(B,)``."""
@@ -83,11 +85,11 @@ class PlannerFallback:
         gained = distance < self.best[ids] - self.config.min_progress
         self.best[ids] = torch.where(gained, distance, self.best[ids])  # slow but steady progress counts too
         self.since_progress[ids] = torch.where(gained, 0, self.since_progress[ids] + 1)
-        for world in ids[self.since_progress[ids] >= self.config.stall_steps].tolist():
-            if world not in self.plans:
-                self._plan(world)
+        stalled = (self.since_progress[ids] >= self.config.stall_steps) & ~self.fallbacks[ids]
+        for world in ids[stalled].tolist():
+            self._plan(world)
         # The plan for the worlds that fell back, the policy for the others
-        following = torch.tensor([world in self._waypoints for world in ids.tolist()], dtype=torch.bool, device=env.device)
+        following = self.following[ids]
         action = torch.zeros(ids.shape[0], env.action_dim, device=env.device)  # (m, n)
         if not bool(following.all()):
             rows = (~following).nonzero().squeeze(-1)
@@ -106,24 +108,19 @@ class PlannerFallback:
             space = ArmSpace(w, world, 0, margin=0.0)
         plan = RRTConnect(space, self.rrt, seed=int(w.world_seed[world])).plan_to_point(start, self.targets[world])
         self.plans[world] = plan
+        self.fallbacks[world] = True
         if plan.waypoints is not None:
-            self._waypoints[world] = (plan.waypoints.to(self.env.device), 0)
+            plan.waypoints = plan.waypoints.to(self.env.device)
+            self.following[world] = True
+            self._waypoint[world] = torch.zeros(1, dtype=torch.int64, device=self.env.device)
 
     def _follow(self, world: int) -> torch.Tensor:
-        """World ``world``'s next straight move along its path, ``(n,)``."""
-        path, index = self._waypoints[world]
+        """World ``world``'s next straight move along its path (as ``rrt-connect``'s follower moves), ``(n,)``."""
+        path = self.plans[world].waypoints  # (P, n)
+        count = torch.tensor([path.shape[0]], device=path.device)
         here = self.env.world.q[world, 0]
-        if index < path.shape[0] - 1 and bool((here - path[index]).abs().amax() < WAYPOINT_REACHED):
-            index += 1
-            self._waypoints[world] = (path, index)
-        return straight_step((path[index] - here)[None], self.env.world.action_step)[0]
-
-    @property
-    def fallbacks(self) -> torch.Tensor:
-        """Whether each world's episode fell back on the planner, ``(B,)`` bool."""
-        fell = torch.zeros(self.env.num_envs, dtype=torch.bool, device=self.env.device)
-        fell[list(self.plans)] = True
-        return fell
+        self._waypoint[world], step = step_along(here[None], path[None], self._waypoint[world], count, self.env.world.action_step)
+        return step[0]
 
     @property
     def planning_seconds(self) -> float:

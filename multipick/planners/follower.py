@@ -44,9 +44,20 @@ class PathFollower:
 
     def actions(self) -> dict[str, torch.Tensor]:
         """This step's actions."""
-        world, rows = self.env.world, torch.arange(self.env.num_envs, device=self.env.device)
-        here = world.q[:, self.arm_index]
-        arrived = (here - self.waypoints[rows, self.index]).abs().amax(dim=-1) < WAYPOINT_REACHED
-        self.index = torch.where(arrived & (self.index < self.count - 1), self.index + 1, self.index)
-        step = straight_step(self.waypoints[rows, self.index] - here, world.action_step)
+        world = self.env.world
+        self.index, step = step_along(world.q[:, self.arm_index], self.waypoints, self.index, self.count, world.action_step)
         return {agent: step if agent == self.agent else torch.zeros_like(step) for agent in self.env.agents}
+
+
+def step_along(
+    here: torch.Tensor, waypoints: torch.Tensor, index: torch.Tensor, count: torch.Tensor, action_step: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The next straight move of arms at ``here`` ``(m, n)`` along their paths ``(m, P, n)``.
+
+    An arm that has reached its waypoint ``index`` ``(m,)`` heads for the next one, unless it was the
+    last of its ``count`` ``(m,)``. Returns the waypoints now approached ``(m,)`` and the actions ``(m, n)``.
+    """
+    rows = torch.arange(here.shape[0], device=here.device)
+    arrived = (here - waypoints[rows, index]).abs().amax(dim=-1) < WAYPOINT_REACHED
+    index = torch.where(arrived & (index < count - 1), index + 1, index)
+    return index, straight_step(waypoints[rows, index] - here, action_step)

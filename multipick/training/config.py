@@ -22,8 +22,8 @@ POLICIES = ("shared", "per-role")
 
 def native_bfloat16(device: str) -> bool:
     """Whether ``device`` computes bfloat16 in hardware: a CUDA card that supports it, or a CPU with
-    AVX-512 BF16 or AMX. Elsewhere bfloat16 is emulated, and a ``dual`` update takes 2.7 times longer
-    in it than in float32 (a CPU with AVX-512 but neither)."""
+    AVX-512 BF16 or AMX. Elsewhere bfloat16 is emulated, and a ``dual`` update took 5.33 s in it
+    against 2.29 s in float32 (a CPU with AVX-512 but neither)."""
     if torch.device(device).type == "cuda":
         return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
     cpu = torch.cpu
