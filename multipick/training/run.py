@@ -61,7 +61,9 @@ def run_training(
     if resume is not None and checkpoint is None:
         raise ValueError(f"{run_dir} holds no checkpoint to resume from")
 
-    config.envs_per_worker = config.worlds_per_worker(len(make_task(config.task, **config.overrides).config.agents))
+    task_config = make_task(config.task, **config.overrides).config
+    config.envs_per_worker = config.worlds_per_worker(len(task_config.agents))
+    curriculum = config.obstacle_curriculum(task_config.scene.num_obstacles, task_config.max_steps)  # checked before the worlds are built
     vec = multipick.make_vec_env(
         config.task, num_envs=config.envs_per_worker, device=device, seed=world_seed(config, workers.rank),
         compile=config.compile_env, **config.overrides,
@@ -71,7 +73,6 @@ def run_training(
     vec.forgive_contacts(config.forgive_contacts)
     vec.block_contacts(config.block_contacts)
     env = AgentRowsEnv(vec)
-    curriculum = config.obstacle_curriculum(vec.world.scene.num_obstacles, vec.config.max_steps)
     train_cfg = config.rsl_rl(device)
     if config.policy == "per-role":
         start, stop = dict((name, (a, b)) for name, a, b in vec.observer.agent_layout())["role"]
