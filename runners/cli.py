@@ -3,43 +3,46 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
-from runners import ablate, bench, evaluate, export, library, play, replay, route, train
-
+# Each subcommand's module and help line; a module is imported only when its subcommand runs (or
+# for the full help), so a command starts without loading what only the others need.
 COMMANDS = {
-    "train": (train, "train the agents with PPO (rsl-rl), in one process or several rollout workers"),
-    "play": (play, "run episodes and print their outcome and reward breakdown"),
-    "evaluate": (evaluate, "evaluate a trained policy on held-out scenes: success, collisions, steps, path, reward terms"),
-    "replay": (replay, "open recordings in the Rerun viewer, or summarise or verify them"),
-    "export": (export, "export a trained policy to TorchScript and ONNX for a robot computer"),
-    "bench": (bench, "measure env-steps/s of the batched world and the PettingZoo loop"),
-    "library": (library, "plan the collection path library once and measure the planning time it saves"),
-    "route": (route, "order the platform's picking points: GA, policy, optimum"),
-    "ablate": (ablate, "train and evaluate variants of pick: obstacle reward, observation sets"),
+    "train": ("runners.train", "train the agents with PPO (rsl-rl), in one process or several rollout workers"),
+    "play": ("runners.play", "run episodes and print their outcome and reward breakdown"),
+    "evaluate": ("runners.evaluate", "evaluate a trained policy on held-out scenes: success, collisions, steps, path, reward terms"),
+    "replay": ("runners.replay", "open recordings in the Rerun viewer, or summarise or verify them"),
+    "export": ("runners.export", "export a trained policy to TorchScript and ONNX for a robot computer"),
+    "bench": ("runners.bench", "measure env-steps/s of the batched world and the PettingZoo loop"),
+    "library": ("runners.library", "plan the collection path library once and measure the planning time it saves"),
+    "route": ("runners.route", "order the platform's picking points: GA, policy, optimum"),
+    "ablate": ("runners.ablate", "train and evaluate variants of pick: obstacle reward, observation sets"),
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser: every subcommand, with the options of ``command`` (of all when None)."""
     parser = argparse.ArgumentParser(prog="multipick", description="Cooperating grape-picking arms trained with deep RL.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
-        module.add_arguments(sub.add_parser(name, help=help_text, description=help_text))
+        subparser = sub.add_parser(name, help=help_text, description=help_text)
+        if command in (None, name):
+            importlib.import_module(module).add_arguments(subparser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Runs a subcommand; bad input ends with one line on stderr and exit status 2."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     args = parser.parse_args(argv)
-    args.argv = list(sys.argv[1:] if argv is None else argv)
+    args.argv = argv
     if args.command is None:
         parser.print_help()
         return 2
-    module, _ = COMMANDS[args.command]
     try:
-        return module.run(args)
+        return importlib.import_module(COMMANDS[args.command][0]).run(args)
     except ValueError as error:
         print(f"multipick {args.command}: error: {error}", file=sys.stderr)
         return 2
