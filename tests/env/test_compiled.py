@@ -1,9 +1,12 @@
 """The compiled hot path computes what the eager one does."""
 
+import pytest
 import torch
 
 import multipick
 from multipick.training.agent_rows import AgentRowsEnv
+
+pytestmark = pytest.mark.long
 
 
 def test_compiled_step_matches_eager_step():

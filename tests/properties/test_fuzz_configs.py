@@ -3,7 +3,7 @@
 For each task (``pick``, ``dual``, ``collect``) hypothesis draws overrides of real configuration
 fields from sensible ranges (obstacle counts and kinds, the obstacle reward, the action step, the
 target tolerance, episode length, observation set, bunches and the collection grid, …), builds a
-batch of worlds and drives it for 1000 steps with random actions: uniform in [-1, 1], with some
+batch of worlds and drives it for 700 steps (more than the longest episode drawn) with random actions: uniform in [-1, 1], with some
 steps scaled out of range (up to ±5) and some entries at exactly ±5, which the environment must
 clip. Every step, every world:
 
@@ -12,7 +12,7 @@ clip. Every step, every world:
 * the arms stay inside their joint limits, and a world that did not reset moved each joint by the
   clipped action times the step size (so out-of-range actions are clipped, never amplified).
 
-Each example costs seconds (1000 batched steps with resets), so there are few of them: per task,
+Each example costs seconds (700 batched steps with resets), so there are few of them: per task,
 hypothesis' first example (every field at the low end of its range: no obstacles, the finest
 tolerance and step, the shortest episodes) and one drawn configuration, plus an explicit stress
 case for ``pick`` (eight obstacles in every world, flexible mode, the APF reward, the full
@@ -34,7 +34,9 @@ from multipick.env.config import OBSERVATION_SETS
 from multipick.env.vec_env import REWARD_TERMS
 from multipick.rewards.config import OBSTACLE_REWARDS
 
-STEPS = 1000
+pytestmark = pytest.mark.long
+
+STEPS = 700  # beyond the longest episode drawn (max_steps <= 600), so every world resets by time-out too
 # Worlds per batch: the step's cost hardly grows with it, the resets' cost does.
 NUM_ENVS = 16
 # Share of steps whose actions are scaled out of range, and share of entries set to exactly ±5.

@@ -2,7 +2,11 @@
 
 import json
 
+import pytest
+
 from runners.cli import main
+
+pytestmark = pytest.mark.long
 
 TINY = ["--iterations", "1", "--episodes", "4", "--train", "envs_per_worker=32", "--train", "steps_per_env=4",
         "--train", "compile_env=False", "--train", "record_every=0", "--train", "validation_episodes=8"]  # fmt: skip

@@ -3,9 +3,13 @@
 import json
 import os
 
+import pytest
+
 from multipick.training.config import native_bfloat16
 from runners.bench_training import SKIPPED_ITERATIONS, measure_training_run
 from runners.cli import main
+
+pytestmark = pytest.mark.long
 
 
 def test_one_worker_run_reports_collect_update_and_agent_steps():

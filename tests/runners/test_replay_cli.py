@@ -14,6 +14,8 @@ import pytest
 from multipick.recording.reader import read_episodes, recording_files
 from runners.cli import main
 
+pytestmark = pytest.mark.long
+
 # Dual episodes short enough to end inside a tiny run, recorded at every iteration
 SHORT_DUAL = ["--task", "dual", "--set", "max_steps=12", "--eager", "--envs-per-worker", "4", "--record-every", "1",
               "--train", "steps_per_env=8", "--train", "hidden_dims=(16,16)", "--train", "validation_episodes=4"]  # fmt: skip

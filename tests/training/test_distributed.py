@@ -7,9 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from multipick.training.checkpoint import read_checkpoint
+
+pytestmark = pytest.mark.long
 
 
 def free_port() -> int:
@@ -101,7 +104,7 @@ def test_a_killed_worker_makes_the_launcher_restart_the_group_from_the_last_chec
     import time
 
     argv = [sys.executable, "-m", "runners.cli", "train", "--task", "pick", "--workers", "2", "--envs-per-worker", "8",
-            "--iterations", "30", "--eager", "--max-restarts", "1", "--train", "steps_per_env=4",
+            "--iterations", "15", "--eager", "--max-restarts", "1", "--train", "steps_per_env=4",
             "--train", "hidden_dims=(16,16)", "--train", "validation_episodes=4", "--train", "save_interval=3",
             "--log-root", str(tmp_path), "--run", "restarted", "--quiet"]  # fmt: skip
     err_file = open(tmp_path / "stderr.txt", "w")  # noqa: SIM115 - read back after the launcher exits
@@ -110,7 +113,8 @@ def test_a_killed_worker_makes_the_launcher_restart_the_group_from_the_last_chec
     deadline = time.monotonic() + 180
     while time.monotonic() < deadline and not (run_dir / "model_6.pt").is_file():
         time.sleep(0.1)
-    workers = subprocess.run(["pgrep", "-f", "--", "--worker-launch"], capture_output=True, text=True).stdout.split()
+    launch = str(run_dir / "launch.json")  # on the workers' command lines (not on the launcher's): this run's workers only
+    workers = subprocess.run(["pgrep", "-f", "--", launch], capture_output=True, text=True).stdout.split()
     assert len(workers) == 2, workers
     os.kill(int(workers[-1]), signal.SIGKILL)  # one worker dies mid-run
     try:
@@ -125,5 +129,5 @@ def test_a_killed_worker_makes_the_launcher_restart_the_group_from_the_last_chec
     restarted_from = int(err.split("resuming")[1].split("from iteration")[1].split()[0])
     assert restarted_from >= 6  # at most one checkpoint interval lost
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["iterations"] == 30 and Path(summary["checkpoint"]).name == "model_30.pt"
-    assert read_checkpoint(run_dir / "model_30.pt")["infos"]["workers_identical"]
+    assert summary["iterations"] == 15 and Path(summary["checkpoint"]).name == "model_15.pt"
+    assert read_checkpoint(run_dir / "model_15.pt")["infos"]["workers_identical"]

@@ -1,0 +1,16 @@
+"""Settings of every test process: threads per test worker, the longest test files first."""
+
+import os
+
+import torch
+
+# Test workers share the machine's cores (``pytest -n``): each computes on its share of them.
+_workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+if _workers > 1:
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // _workers))
+
+
+def pytest_collection_modifyitems(config, items):
+    """Moves the files marked ``long`` (compiling, launching worker processes) to the front, so that
+    parallel test workers start them first instead of one worker finishing them alone at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("long") is None)  # stable: each file stays together
