@@ -122,9 +122,8 @@ def run(args: argparse.Namespace) -> int:
         return bench_stages(args, tasks, worlds)
     # Each configuration runs in a fresh process, as a training run would: compiled kernels and
     # memory of one measurement do not weigh on the next.
-    context = multiprocessing.get_context("spawn")
     rows = []
-    with context.Pool(1, maxtasksperchild=1) as pool:
+    with fresh_processes("runners.bench") as pool:
         for task in tasks:
             for slots in obstacle_counts:
                 single = pool.apply(measure_single, (task, slots, args.seconds, args.threads))
@@ -172,12 +171,26 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def fresh_processes(*preload: str):
+    """A pool that runs each measurement in a new process of its own (one at a time).
+
+    The processes fork from a server that has imported the modules ``preload`` and nothing else
+    (``forkserver``): no compiled kernel or memory of one measurement weighs on the next, and none
+    spends seconds importing torch again. Where there is no forkserver, each process is spawned.
+    """
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload(list(preload))
+    else:
+        context = multiprocessing.get_context("spawn")
+    return context.Pool(1, maxtasksperchild=1)
+
+
 def bench_stages(args: argparse.Namespace, tasks: list[str], worlds: list[int]) -> int:
     """The stage breakdown of every (task, worlds), each in a fresh process."""
     from runners.bench_stages import format_stages, measure_stages
 
-    context = multiprocessing.get_context("spawn")
-    with context.Pool(1, maxtasksperchild=1) as pool:
+    with fresh_processes("runners.bench_stages") as pool:
         rows = [
             pool.apply(measure_stages, (task, count, args.obstacles, args.seconds, not args.eager, args.device))
             for task in tasks
@@ -215,9 +228,8 @@ def bench_recording(args: argparse.Namespace, tasks: list[str]) -> int:
     if args.iterations < 2 or args.repeats < 1:
         raise ValueError(f"--iterations={args.iterations} must be >= 2 and --repeats={args.repeats} >= 1")
     every = TrainConfig().record_every
-    context = multiprocessing.get_context("spawn")
     rows = []
-    with context.Pool(1, maxtasksperchild=1) as pool:
+    with fresh_processes("runners.bench", "multipick.training.run") as pool:
         for task in tasks:
             runs: dict[int, list[dict]] = {every: [], 0: []}
             for _ in range(args.repeats):
