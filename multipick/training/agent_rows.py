@@ -53,7 +53,14 @@ class AgentRowsEnv(RslVecEnv):
 
     @episode_length_buf.setter
     def episode_length_buf(self, value: torch.Tensor) -> None:
-        raise ValueError("episode lengths are the worlds' own step counters; random initial lengths are not supported")
+        """Sets the step count of each world's current episode from its first agent's row of ``value``
+        ``(B * A,)`` (the rows of a world share one episode), as rsl-rl's ``init_at_random_ep_len``
+        does; the observations, which see the episode's progress, follow."""
+        steps = value.to(self.env.steps).view(self.num_worlds, self.num_agents)[:, 0]
+        if bool(((steps < 0) | (steps >= self.max_episode_length)).any()):
+            raise ValueError(f"episode lengths must lie in [0, {self.max_episode_length}) (max_steps)")
+        self.env.steps.copy_(steps)
+        self._observations = self._collect_observations(self.env.observations())
 
     def limit_obstacles(self, limit: int, restart: bool = False) -> None:
         """Only the first ``limit`` obstacle slots are solid in the episodes that start from now on (a

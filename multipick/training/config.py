@@ -102,6 +102,8 @@ class TrainConfig:
     """Share of ``k_obs`` a training contact pays at iteration 0 when ``collision_ramp_iterations`` is set."""
     forgive_contacts: int = 0
     """Contacts a training episode survives: each pays ``k_obs`` and is undone, and the episode goes on (validation, ``evaluate``: none)."""
+    random_episode_start: bool = False
+    """Start every world at a random step of its first episode (rsl-rl's ``init_at_random_ep_len``): the first episodes end early at random, so the batch's time-outs spread over the iterations instead of all coming at ``max_steps``."""
     block_contacts: float | None = None
     """Train as behind a safety shield: a move that would touch something is not made (the arms stand still), the arm pays this (≤ 0) instead of ``k_obs`` and the episode goes on; evaluate with ``--planner policy+shield``. None: a contact ends the episode."""
     clipped_value_loss: bool = True

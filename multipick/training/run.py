@@ -101,6 +101,7 @@ def run_training(
         env, train_cfg, workers, str(run_dir), device, run_info, validation, config.noise_bound(), curriculum,
         rollout_bfloat16=config.rollout_bfloat16, collision_ramp=config.collision_ramp(),
         compile_networks=config.compile_networks, replay_schedule=replay_schedule,
+        random_episode_start=config.random_episode_start,
     )
     run_info["rsl_rl"]["obs_groups"] = runner.cfg["obs_groups"]
     if checkpoint is not None:

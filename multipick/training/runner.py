@@ -62,6 +62,8 @@ class MultipickRunner(OnPolicyRunner):
             mini-batch through compiled kernels (``MultipickMLPModel.compile_network``).
         replay_schedule: When the training worlds start to replay the scenes they fail, or None
             when that is settled before the run (``VecEnv.replay_failed_scenes``).
+        random_episode_start: Start every world at a random step of its first episode (rsl-rl's
+            ``init_at_random_ep_len``), so that the batch's time-outs do not all come together.
     """
 
     def __init__(
@@ -69,9 +71,10 @@ class MultipickRunner(OnPolicyRunner):
         validation: Validation | None = None, noise_bound: ActionNoiseBound | None = None,
         curriculum: ObstacleCurriculum | None = None, rollout_bfloat16: bool = False,
         collision_ramp: CollisionRamp | None = None, compile_networks: bool = False,
-        replay_schedule: ReplaySchedule | None = None,
+        replay_schedule: ReplaySchedule | None = None, random_episode_start: bool = False,
     ):  # fmt: skip
         self.workers = workers
+        self.random_episode_start = random_episode_start
         self.rollout_bfloat16 = rollout_bfloat16
         self.noise_bound = noise_bound
         self.curriculum = curriculum
@@ -171,6 +174,8 @@ class MultipickRunner(OnPolicyRunner):
         last = None if iterations is None else first + iterations
         if self.curriculum is not None:  # every world restarts under the curriculum's obstacle limit
             env.limit_obstacles(self.curriculum.limit, restart=not self.curriculum.done)
+        if self.random_episode_start:  # each world's first episode ends early at random: the time-outs spread out
+            env.episode_length_buf = torch.randint_like(env.episode_length_buf, high=int(env.max_episode_length))
         obs = env.get_observations().to(self.device)
         alg.train_mode()
         if self.is_distributed:

@@ -76,3 +76,18 @@ def test_episode_log_holds_only_the_worlds_whose_episode_ends():
     assert log["Reward/picker/total"].tolist() == [sum(range(len(REWARD_TERMS))), sum(2 + t for t in range(len(REWARD_TERMS)))]
     counts = totals.pop()
     assert counts[:5].tolist() == [2.0, 1.0, 1.0, 20.0, 2.0]  # episodes, successes, collisions, steps, bunches
+
+
+def test_random_initial_episode_lengths_set_each_worlds_step_count_and_its_time_out():
+    env = make("pick", worlds=4, max_steps=10, num_obstacles=0, min_obstacles=0)
+    env.episode_length_buf = torch.tensor([0, 9, 5, 7])  # one row per world in pick
+    assert env.env.steps.tolist() == [0, 9, 5, 7] and torch.equal(env.episode_length_buf, env.env.steps)
+    progress = env.get_observations()["policy"]
+    assert torch.equal(progress, env._collect_observations(env.env.observations())["policy"])  # they see it
+    _, _, dones, extras = env.step(torch.zeros(4, env.num_actions))
+    assert dones.tolist() == [False, True, False, False] and extras["time_outs"].tolist() == [0.0, 1.0, 0.0, 0.0]
+    two_arms = make("dual", worlds=2)
+    two_arms.episode_length_buf = torch.tensor([3, 3, 8, 8])  # both rows of a world: one episode
+    assert two_arms.env.steps.tolist() == [3, 8]
+    with pytest.raises(ValueError, match=r"episode lengths must lie in \[0, 10\)"):
+        env.episode_length_buf = torch.tensor([0, 10, 0, 0])

@@ -374,3 +374,24 @@ def test_a_run_compiles_its_networks_for_the_rollout_and_the_mini_batches(tiny_c
     compiled.clear()
     run_training(tiny_config(iterations=1, run_name="eager"), quiet=True)
     assert compiled == []
+
+
+def test_a_run_can_start_its_worlds_at_random_steps_of_their_first_episode(tiny_config, monkeypatch):
+    from multipick.training.runner import MultipickRunner
+
+    steps_after = []
+    original = MultipickRunner.train
+
+    def train(self, *args, **kwargs):
+        summary = original(self, *args, **kwargs)
+        steps_after.append(self.env.env.steps.clone())
+        return summary
+
+    monkeypatch.setattr(MultipickRunner, "train", train)
+    long_episodes = {"max_steps": 400}
+    run_training(tiny_config(iterations=1, overrides=long_episodes), quiet=True)
+    run_training(tiny_config(iterations=1, overrides=long_episodes, random_episode_start=True, run_name="spread"), quiet=True)
+    together, spread = steps_after
+    assert together.max() <= 8  # one iteration of 8 steps from step 0
+    assert (spread > 8).sum() >= 8 and len(set(spread.tolist())) >= 8  # started all over their first episode
+
