@@ -70,7 +70,10 @@ class PlannerFallback:
         self.plans: dict[int, PlannedPath] = {}
         self.fallbacks = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)  # (B,) worlds that planned
         self.following = torch.zeros_like(self.fallbacks)  # (B,) worlds that follow a path found
-        self._waypoint: dict[int, torch.Tensor] = {}  # world → the waypoint of its path approached, (1,)
+        # The paths found, padded to the longest, (B, P, n); their waypoint counts and the waypoint approached, (B,)
+        self._paths = torch.zeros(env.num_envs, 1, env.action_dim, device=env.device)
+        self._count = torch.ones(env.num_envs, dtype=torch.int64, device=env.device)
+        self._index = torch.zeros_like(self._count)
 
     def _distance(self) -> torch.Tensor:
         """The tool's distance to its target in every world, ``(B,)``."""
@@ -95,8 +98,12 @@ class PlannerFallback:
             rows = (~following).nonzero().squeeze(-1)
             chosen = self.act({agent: o.index_select(0, rows) for agent, o in observations.items()}, ids[rows])
             action[rows] = chosen[self.agent].to(env.device)
-        for row in following.nonzero().squeeze(-1).tolist():
-            action[row] = self._follow(int(ids[row]))
+        if bool(following.any()):  # the next straight move along each path, as rrt-connect's follower moves
+            rows = following.nonzero().squeeze(-1)
+            world = ids[rows]
+            self._index[world], action[rows] = step_along(
+                env.world.q[world, 0], self._paths[world], self._index[world], self._count[world], env.world.action_step
+            )
         return {self.agent: action}
 
     def _plan(self, world: int) -> None:
@@ -111,16 +118,12 @@ class PlannerFallback:
         self.fallbacks[world] = True
         if plan.waypoints is not None:
             plan.waypoints = plan.waypoints.to(self.env.device)
+            count = plan.waypoints.shape[0]
+            if count > self._paths.shape[1]:
+                self._paths = torch.nn.functional.pad(self._paths, (0, 0, 0, count - self._paths.shape[1]))
+            self._paths[world, :count] = plan.waypoints
+            self._count[world] = count
             self.following[world] = True
-            self._waypoint[world] = torch.zeros(1, dtype=torch.int64, device=self.env.device)
-
-    def _follow(self, world: int) -> torch.Tensor:
-        """World ``world``'s next straight move along its path (as ``rrt-connect``'s follower moves), ``(n,)``."""
-        path = self.plans[world].waypoints  # (P, n)
-        count = torch.tensor([path.shape[0]], device=path.device)
-        here = self.env.world.q[world, 0]
-        self._waypoint[world], step = step_along(here[None], path[None], self._waypoint[world], count, self.env.world.action_step)
-        return step[0]
 
     @property
     def planning_seconds(self) -> float:
