@@ -32,13 +32,15 @@ BENCH_FIELDS = {
 
 
 def measure_training_run(
-    task: str, workers: int, iterations: int, device: str, compile: bool, train: list[str] = ()
+    task: str, workers: int, iterations: int, device: str, compile: bool, train: list[str] = (),
+    rows: int = ROWS_PER_WORKER,
 ) -> dict:
     """One ``multipick train`` run of ``iterations`` (besides the skipped ones) on ``workers`` workers
-    sharing the default worlds of one worker: medians per iteration and agent-steps/s. ``train``:
-    ``FIELD=VALUE`` training fields of the run, checked by ``check_train_fields``."""
+    sharing ``rows`` training rows (by default those of one worker on its defaults): medians per
+    iteration and agent-steps/s. ``train``: ``FIELD=VALUE`` training fields of the run, checked by
+    ``check_train_fields``."""
     agents = len(make_task(task).config.agents)
-    worlds = max(1, ROWS_PER_WORKER // agents)
+    worlds = max(1, rows // agents)
     with tempfile.TemporaryDirectory() as root:
         command = [
             sys.executable, "-m", "runners.cli", "train", "--task", task, "--workers", str(workers),

@@ -155,9 +155,10 @@ class World:
         self.obstacle_limit = K  # obstacle slots that are solid in a new episode (a training curriculum lowers it)
         self.solid: torch.Tensor | None = None  # (B, K) slots that repel and collide; None: all (no episode limited)
 
-        # Contact geometry of the current configuration
-        self.obstacle_gap = torch.full((B, A, L, K), FAR, device=dev)  # capsule–obstacle distance
-        self.closest_param = torch.zeros(B, A, L, K, device=dev)  # segment parameter of the closest point
+        # Contact geometry of the current configuration, (B, A, L, K) views of worlds-last storage as
+        # a move leaves them (see _capsule_obstacle_distance), so a compiled step sees one layout
+        self.obstacle_gap = torch.full((A, L, K, B), FAR, device=dev).permute(3, 0, 1, 2)  # capsule–obstacle distance
+        self.closest_param = torch.zeros(A, L, K, B, device=dev).permute(3, 0, 1, 2)  # segment parameter of the closest point
         self.bunch_gap = torch.full((B, K), FAR, device=dev)  # carried bunch–obstacle distance
         self.rigid_contact = torch.zeros(B, A, dtype=torch.bool, device=dev)  # a terminal contact
 

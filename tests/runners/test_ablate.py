@@ -9,7 +9,7 @@ from runners.cli import main
 pytestmark = pytest.mark.long
 
 TINY = ["--iterations", "1", "--episodes", "4", "--train", "envs_per_worker=32", "--train", "steps_per_env=4",
-        "--train", "compile_env=False", "--train", "record_every=0", "--train", "validation_episodes=8"]  # fmt: skip
+        "--train", "compile_env=False", "--train", "compile_networks=False", "--train", "record_every=0", "--train", "validation_episodes=8"]  # fmt: skip
 
 
 def test_ablation_trains_each_variant_once_and_evaluates_them_on_the_same_scenes(tmp_path, capsys):

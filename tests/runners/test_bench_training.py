@@ -13,7 +13,8 @@ pytestmark = pytest.mark.long
 
 
 def test_one_worker_run_reports_collect_update_and_agent_steps():
-    row = measure_training_run("pick", workers=1, iterations=1, device="cpu", compile=False, train=["learning_epochs=1"])
+    row = measure_training_run("pick", workers=1, iterations=1, device="cpu", compile=False, train=["learning_epochs=1"], rows=512)
+    assert row["envs_per_worker"] == 512  # pick: one row per world
     assert (row["learning_epochs"], row["mini_batches"]) == (1, 4)  # the --train field reached the run
     assert row["compile_networks"] is False  # compile=False is an eager run, networks included
     assert row["mixed_precision"] is native_bfloat16("cpu")  # the default, as resolved on this machine

@@ -66,12 +66,15 @@ def _outputs_and_gradients(model, batch, bfloat16: bool):
 
 
 def test_the_compiled_network_gives_the_eager_outputs_and_gradients_and_follows_the_normaliser():
-    for model_class, kwargs in ((MultipickMLPModel, {}), (PerRoleMLPModel, {"role_columns": (4, 6)})):
+    # Both precisions through the shared network; the per-role network (the same compiled path) in float32
+    for model_class, kwargs, precisions in (
+        (MultipickMLPModel, {}, (False, True)), (PerRoleMLPModel, {"role_columns": (4, 6)}, (False,))
+    ):
         obs = observations(8, 0)
         model = model_class(obs, GROUPS, "critic", 3, hidden_dims=(16, 16), obs_normalization=True, **kwargs)
         model.update_normalization(observations(256, 1))
         batch = observations(64, 2)
-        eager = {bf16: _outputs_and_gradients(model, batch, bf16) for bf16 in (False, True)}
+        eager = {bf16: _outputs_and_gradients(model, batch, bf16) for bf16 in precisions}
         model.compile_network((64,))
         for bf16, (out, grads) in eager.items():
             compiled_out, compiled_grads = _outputs_and_gradients(model, batch, bf16)
