@@ -12,5 +12,7 @@ if _workers > 1:
 
 def pytest_collection_modifyitems(config, items):
     """Moves the files marked ``long`` (compiling, launching worker processes) to the front, so that
-    parallel test workers start them first instead of one worker finishing them alone at the end."""
+    parallel test workers start them first instead of one worker finishing them alone at the end
+    (``--no-loadscope-reorder`` in pyproject.toml keeps pytest-xdist from reordering the files by
+    their number of tests, which put the one-test ``test_compiled.py`` last)."""
     items.sort(key=lambda item: item.get_closest_marker("long") is None)  # stable: each file stays together

@@ -18,6 +18,8 @@ from multipick.world.world import World
 
 # Gap every checked configuration keeps (m): the float rounding of a followed path is far below it.
 PLANNING_MARGIN = 0.002
+# The least gap that still covers that rounding (m): for a start that stands inside PLANNING_MARGIN.
+ROUNDING_MARGIN = 1e-4
 
 
 class ArmSpace:

@@ -7,6 +7,10 @@ without coming ``min_progress`` closer than it was at its last progress, it plan
 where the arm stands to the target and follows it to the end of the episode, one straight move
 per segment, as the ``rrt-connect`` method does. Worlds that keep making progress never plan, so
 the planner's cost falls only on the few episodes that need it. One arm, one target: ``pick``.
+
+A path planned with RRT-Connect's margin was checked at every configuration it visits against the
+environment's collision model (see :mod:`.configuration_space`), so :meth:`PlannerFallback.checked_moves`
+tells a :class:`~multipick.planners.shield.SafetyShield` around it that those moves need no test.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import torch
 
 from multipick.configuration import check_range
 from multipick.env.vec_env import VecEnv
-from multipick.planners.configuration_space import ArmSpace
+from multipick.planners.configuration_space import ROUNDING_MARGIN, ArmSpace
 from multipick.planners.follower import step_along
 from multipick.planners.rrt_connect import PlannedPath, RRTConnect, RRTConnectConfig
 
@@ -70,6 +74,7 @@ class PlannerFallback:
         self.plans: dict[int, PlannedPath] = {}
         self.fallbacks = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)  # (B,) worlds that planned
         self.following = torch.zeros_like(self.fallbacks)  # (B,) worlds that follow a path found
+        self.checked = torch.zeros_like(self.fallbacks)  # (B,) of those, the paths planned with a margin
         # The paths found, padded to the longest, (B, P, n); their waypoint counts and the waypoint approached, (B,)
         self._paths = torch.zeros(env.num_envs, 1, env.action_dim, device=env.device)
         self._count = torch.ones(env.num_envs, dtype=torch.int64, device=env.device)
@@ -106,13 +111,20 @@ class PlannerFallback:
             )
         return {self.agent: action}
 
+    def checked_moves(self, env_ids: torch.Tensor) -> torch.Tensor:
+        """Whether the moves of the worlds ``env_ids`` ``(m,)`` at this step follow a path checked with
+        a margin against the environment's collision model, ``(m,)`` bool (a shield need not test them)."""
+        return self.following[env_ids] & self.checked[env_ids]
+
     def _plan(self, world: int) -> None:
         """Plans world ``world``'s path from where its arm stands to its target."""
         w = self.env.world
         space = ArmSpace(w, world, 0)
         start = w.q[world, 0]
-        if not bool(space.free(start[None])[0]):  # stalled within the planning margin: plan without it
-            space = ArmSpace(w, world, 0, margin=0.0)
+        for margin in (ROUNDING_MARGIN, 0.0):  # stalled within the planning margin: plan with a smaller one
+            if bool(space.free(start[None])[0]):
+                break
+            space = ArmSpace(w, world, 0, margin=margin)
         plan = RRTConnect(space, self.rrt, seed=int(w.world_seed[world])).plan_to_point(start, self.targets[world])
         self.plans[world] = plan
         self.fallbacks[world] = True
@@ -124,6 +136,7 @@ class PlannerFallback:
             self._paths[world, :count] = plan.waypoints
             self._count[world] = count
             self.following[world] = True
+            self.checked[world] = space.margin > 0  # without a margin, float rounding could still touch
 
     @property
     def planning_seconds(self) -> float:

@@ -8,6 +8,10 @@ is safe wherever the scene itself holds still (the arm stands where it stood a s
 touched nothing), so in ``pick`` and ``dual`` the shield rules out every collision; its cost is a time-out
 where the policy keeps pushing the same way. The nudge off the blocked direction often lets the
 policy find its way round (the next observation differs), as a robot's safety controller would.
+
+A shielded actor that plans some worlds' moves itself on the same collision model (such as
+:class:`~multipick.planners.fallback.PlannerFallback` following an RRT-Connect path checked with
+a margin) says which with a ``checked_moves(env_ids)`` method; the shield does not test those again.
 """
 
 from __future__ import annotations
@@ -44,7 +48,9 @@ class SafetyShield:
     Args:
         env: The batched environment the actions are for (its world is read, never moved).
         act: The shielded actor, ``act(observations, env_ids)``: the observation rows per agent
-            ``(m, D)`` of the worlds ``env_ids`` ``(m,)`` → their actions ``(m, n)``.
+            ``(m, D)`` of the worlds ``env_ids`` ``(m,)`` → their actions ``(m, n)``. If it has a
+            ``checked_moves(env_ids)`` method, the ``(m,)`` bool it returns after the call marks the
+            moves already checked against the environment's collision model, which pass untested.
         config: Shield settings.
 
     Attributes:
@@ -69,9 +75,16 @@ class SafetyShield:
         env, world = self.env, self.env.world
         ids = torch.arange(env.num_envs, device=env.device) if env_ids is None else env_ids.to(env.device)
         proposed = self.act(observations, ids)
+        checked_moves = getattr(self.act, "checked_moves", None)
         with torch.inference_mode():  # no autograd bookkeeping: the test launches many small operations
             action = torch.stack([proposed[agent].to(env.device) for agent in env.agents], dim=1).clamp(-1.0, 1.0)  # (m, A, n)
-            blocked = world.contact_if_moved(action.unsqueeze(1), ids).any(dim=-1).squeeze(1).nonzero().squeeze(-1)  # (j,)
+            tested = torch.arange(ids.shape[0], device=env.device)  # (t,) the rows whose move is tested
+            if checked_moves is not None:
+                tested = (~checked_moves(ids)).nonzero().squeeze(-1)
+            if tested.numel() == 0:
+                return {agent: action[:, a] for a, agent in enumerate(env.agents)}
+            contact = world.contact_if_moved(action[tested].unsqueeze(1), ids[tested]).any(dim=-1).squeeze(1)  # (t,)
+            blocked = tested[contact]  # (j,)
             if blocked.numel() > 0:
                 action[blocked] = self.safe_alternatives(action[blocked], ids[blocked])
                 self.interventions[ids[blocked]] += 1

@@ -7,6 +7,7 @@ import multipick
 from multipick.env.episodes import run_episodes
 from multipick.planners.fallback import FallbackConfig, PlannerFallback
 from multipick.planners.follower import PathFollower
+from multipick.planners.shield import SafetyShield
 from runners.comparison import method_actor
 
 
@@ -37,6 +38,23 @@ def test_a_stalled_world_follows_the_plan_rrt_connect_makes_from_where_it_stands
     assert torch.equal(ended["success"], alone["success"]) and ended["success"].any()
     solved = alone["success"].bool()
     assert torch.equal(ended["steps"][solved], alone["steps"][solved] + 10)  # ten steps of stalling first
+
+
+def test_a_shield_does_not_test_again_the_moves_along_a_path_planned_with_the_margin():
+    env = fresh_env()
+    fallback = PlannerFallback(env, still_actor, FallbackConfig(stall_steps=10))
+    shield = SafetyShield(env, fallback)
+    tested = []
+    contact_if_moved = env.world.contact_if_moved
+    env.world.contact_if_moved = lambda actions, ids: (tested.append((ids.clone(), fallback.following[ids].clone())),
+                                                        contact_if_moved(actions, ids))[1]  # fmt: skip
+    run_episodes(env, shield, act_on_running=True)
+    ids = torch.arange(env.num_envs)
+    assert fallback.following.any()
+    assert torch.equal(fallback.checked_moves(ids), fallback.following)  # every plan kept the margin here
+    assert all(not following.any() for _, following in tested)  # the followed moves went untested
+    assert len(tested) >= 10  # the ten stalled steps before the plans were tested
+    assert int(shield.interventions.sum()) == 0
 
 
 def test_a_world_that_keeps_getting_closer_never_falls_back():

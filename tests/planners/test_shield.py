@@ -53,6 +53,29 @@ def test_the_shield_turns_every_pick_collision_into_a_safe_move():
         assert torch.equal(plain[key][untouched], shielded[key][untouched]), key
 
 
+class HalfChecked:
+    """The reckless actor, saying that it checked the moves of the even-numbered worlds itself."""
+
+    def __call__(self, obs, env_ids):
+        return reckless_actor(obs)
+
+    def checked_moves(self, env_ids):
+        return env_ids % 2 == 0
+
+
+def test_the_shield_does_not_test_the_moves_its_actor_checked():
+    plain = run_episodes(fresh_env("pick", 12, max_steps=30), reckless_actor, act_on_running=True).stats["picker"]
+    env = fresh_env("pick", 12, max_steps=30)
+    shield = SafetyShield(env, HalfChecked(), ShieldConfig(candidates=16))
+    shielded = run_episodes(env, shield, act_on_running=True).stats["picker"]
+    even = torch.arange(12) % 2 == 0
+    assert (shield.interventions[even] == 0).all()  # never tested, so never replaced: the plain episodes
+    for key in ("success", "collided", "steps", "path_length"):
+        assert torch.equal(plain[key][even], shielded[key][even]), key
+    assert plain["collided"][even].bool().any()  # the actor's word is taken, even where it was wrong
+    assert (shield.interventions[~even] > 0).any() and not shielded["collided"][~even].bool().any()
+
+
 def test_a_shield_that_stands_still_plays_the_episodes_of_blocked_training_moves():
     shielded_env = fresh_env("pick", 12, max_steps=30)
     shield = SafetyShield(shielded_env, reckless_actor, ShieldConfig(candidates=0))

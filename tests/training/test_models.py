@@ -1,10 +1,13 @@
 """The training networks: MultipickMLPModel against rsl-rl's MLPModel, and the per-role model."""
 
+import pytest
 import torch
 from rsl_rl.models import MLPModel
 from tensordict import TensorDict
 
 from multipick.training.models import MultipickMLPModel, PerRoleMLPModel
+
+pytestmark = pytest.mark.long  # compiles networks
 
 GROUPS = {"actor": ["policy"], "critic": ["policy", "critic"]}
 DISTRIBUTION = {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "log"}
