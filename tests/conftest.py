@@ -4,10 +4,14 @@ import os
 
 import torch
 
-# Test workers share the machine's cores (``pytest -n``): each computes on its share of them.
+# Test workers share the machine's cores (``pytest -n``): each computes on its share of them, and
+# compiles its kernels itself rather than through a pool of compile processes (each of which
+# would import torch first) when that share is one core.
 _workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _workers > 1:
-    torch.set_num_threads(max(1, (os.cpu_count() or 1) // _workers))
+    _share = max(1, (os.cpu_count() or 1) // _workers)
+    torch.set_num_threads(_share)
+    os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", str(_share))
 
 
 def pytest_collection_modifyitems(config, items):
