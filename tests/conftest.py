@@ -4,14 +4,10 @@ import os
 
 import torch
 
-# Test workers share the machine's cores (``pytest -n``): each computes on its share of them, and
-# compiles its kernels itself rather than through a pool of compile processes (each of which
-# would import torch first) when that share is one core.
+# Test workers share the machine's cores (``pytest -n``): each computes on its share of them.
 _workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _workers > 1:
-    _share = max(1, (os.cpu_count() or 1) // _workers)
-    torch.set_num_threads(_share)
-    os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", str(_share))
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // _workers))
 
 
 def pytest_collection_modifyitems(config, items):
