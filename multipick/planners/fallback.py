@@ -22,7 +22,11 @@ import torch
 
 from multipick.configuration import check_range
 from multipick.env.vec_env import VecEnv
-from multipick.planners.configuration_space import ROUNDING_MARGIN, ArmSpace
+from multipick.planners.configuration_space import (
+    PLANNING_MARGIN,
+    ROUNDING_MARGIN,
+    ArmSpace,
+)
 from multipick.planners.follower import step_along
 from multipick.planners.rrt_connect import PlannedPath, RRTConnect, RRTConnectConfig
 
@@ -74,7 +78,7 @@ class PlannerFallback:
         self.plans: dict[int, PlannedPath] = {}
         self.fallbacks = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)  # (B,) worlds that planned
         self.following = torch.zeros_like(self.fallbacks)  # (B,) worlds that follow a path found
-        self.checked = torch.zeros_like(self.fallbacks)  # (B,) of those, the paths planned with a margin
+        self.checked = torch.zeros_like(self.fallbacks)  # (B,) of those, the ones whose path kept a margin
         # The paths found, padded to the longest, (B, P, n); their waypoint counts and the waypoint approached, (B,)
         self._paths = torch.zeros(env.num_envs, 1, env.action_dim, device=env.device)
         self._count = torch.ones(env.num_envs, dtype=torch.int64, device=env.device)
@@ -114,17 +118,17 @@ class PlannerFallback:
     def checked_moves(self, env_ids: torch.Tensor) -> torch.Tensor:
         """Whether the moves of the worlds ``env_ids`` ``(m,)`` at this step follow a path checked with
         a margin against the environment's collision model, ``(m,)`` bool (a shield need not test them)."""
-        return self.following[env_ids] & self.checked[env_ids]
+        return self.checked[env_ids]
 
     def _plan(self, world: int) -> None:
         """Plans world ``world``'s path from where its arm stands to its target."""
         w = self.env.world
         space = ArmSpace(w, world, 0)
         start = w.q[world, 0]
-        for margin in (ROUNDING_MARGIN, 0.0):  # stalled within the planning margin: plan with a smaller one
-            if bool(space.free(start[None])[0]):
-                break
-            space = ArmSpace(w, world, 0, margin=margin)
+        with torch.no_grad():
+            gap = float(space.clearance(start[None])[0])
+        # An arm that stalled inside the planning margin plans with the rounding one, or with none
+        space.margin = next((m for m in (PLANNING_MARGIN, ROUNDING_MARGIN) if gap > m), 0.0)
         plan = RRTConnect(space, self.rrt, seed=int(w.world_seed[world])).plan_to_point(start, self.targets[world])
         self.plans[world] = plan
         self.fallbacks[world] = True

@@ -81,13 +81,12 @@ class SafetyShield:
             tested = torch.arange(ids.shape[0], device=env.device)  # (t,) the rows whose move is tested
             if checked_moves is not None:
                 tested = (~checked_moves(ids)).nonzero().squeeze(-1)
-            if tested.numel() == 0:
-                return {agent: action[:, a] for a, agent in enumerate(env.agents)}
-            contact = world.contact_if_moved(action[tested].unsqueeze(1), ids[tested]).any(dim=-1).squeeze(1)  # (t,)
-            blocked = tested[contact]  # (j,)
-            if blocked.numel() > 0:
-                action[blocked] = self.safe_alternatives(action[blocked], ids[blocked])
-                self.interventions[ids[blocked]] += 1
+            if tested.numel() > 0:
+                contact = world.contact_if_moved(action[tested].unsqueeze(1), ids[tested]).any(dim=-1).squeeze(1)  # (t,)
+                blocked = tested[contact]  # (j,)
+                if blocked.numel() > 0:
+                    action[blocked] = self.safe_alternatives(action[blocked], ids[blocked])
+                    self.interventions[ids[blocked]] += 1
         return {agent: action[:, a] for a, agent in enumerate(env.agents)}
 
     def safe_alternatives(self, action: torch.Tensor, env_ids: torch.Tensor) -> torch.Tensor:
