@@ -229,6 +229,23 @@ class Arm:
         """Upper bound of the tool point's distance from the base (m)."""
         return sum(math.hypot(*step.translation) for step in self._steps)
 
+    @property
+    def joint_reach(self) -> torch.Tensor:
+        """Upper bound of the distance from each joint's axis to any point of the capsules it moves,
+        in every configuration, ``(n,)`` (m).
+
+        A joint's origin lies on its axis, and every capsule point it moves lies within the summed
+        offsets of the chain after it, plus the tool capsule's length (which may reach back past the
+        last joint). Turning joint ``j`` by ``δ`` moves no point by more than ``|δ| · joint_reach[j]``,
+        so a move ``Δq`` moves no capsule by more than ``Σ |Δq_j| · joint_reach[j]``.
+        """
+        offsets = [math.hypot(*step.translation) for step in self._steps]
+        reach = [0.0] * self.n_joints
+        for i, step in enumerate(self._steps):
+            if step.joint_index >= 0:
+                reach[step.joint_index] = sum(offsets[i + 1 :]) + self.tool_length
+        return torch.tensor(reach, dtype=torch.float32, device=self.device)
+
     def clamp(self, q: torch.Tensor) -> torch.Tensor:
         """Joint angles clamped into the joint limits."""
         return torch.maximum(torch.minimum(q, self.joint_upper), self.joint_lower)

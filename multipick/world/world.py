@@ -31,6 +31,8 @@ from multipick.world.scene import (
 
 # Gap reported for pairs beyond any use (observations clip well below it).
 FAR = 10.0
+# Slack (m) above float rounding by which a clearance must exceed a move's reach to rule out its contact.
+CLEARANCE_SLACK = 1e-4
 # Most worlds whose scenes are drawn in one call.
 DRAW_CHUNK = 128
 ROLES = ("picker", "collector")
@@ -99,6 +101,7 @@ class World:
         self.joint_upper = torch.stack([arm.joint_upper for arm in self.arms])  # (A, n)
         self.start_q = torch.stack([arm.start_q for arm in self.arms])  # (A, n) home pose of every arm
         self.link_radii = torch.stack([arm.link_radii for arm in self.arms])  # (A, L)
+        self.joint_reach = torch.stack([arm.joint_reach for arm in self.arms])  # (A, n) bound of a joint's lever (m)
         start_points, _ = self._kinematics(self.start_q.unsqueeze(0))
         self.start_points = start_points[0]  # (A, n + 1, 3) joint points of the home pose
         self.home_tool = self.start_points[:, -1]  # (A, 3)
@@ -161,6 +164,7 @@ class World:
         self.closest_param = torch.zeros(A, L, K, B, device=dev).permute(3, 0, 1, 2)  # segment parameter of the closest point
         self.bunch_gap = torch.full((B, K), FAR, device=dev)  # carried bunch–obstacle distance
         self.rigid_contact = torch.zeros(B, A, dtype=torch.bool, device=dev)  # a terminal contact
+        self.clearance = torch.zeros(B, A, device=dev)  # least gap to anything a terminal contact touches
 
         self.reset_idx(torch.arange(B, device=dev))
 
@@ -264,7 +268,9 @@ class World:
         return soft if solid is None else soft | ~solid
 
     # What :meth:`_configured` returns, by attribute name
-    _GEOMETRY = ("q", "joint_points", "link_capsules", "obstacle_gap", "closest_param", "bunch_gap", "rigid_contact")
+    _GEOMETRY = (
+        "q", "joint_points", "link_capsules", "obstacle_gap", "closest_param", "bunch_gap", "rigid_contact", "clearance"
+    )
     # A scene's fields, as :meth:`_draw_scenes` returns them (obstacle fields belong to :attr:`obstacles`)
     _OBSTACLE = ("centre", "rotation", "half_extents", "flexible", "present")
     _SCENE = ("stem_point", "hold_point", "bunch_cell", "goal_q", *_OBSTACLE, *_GEOMETRY)
@@ -442,6 +448,8 @@ class World:
 
         The same contact test as :meth:`move` and :meth:`contacts` (rigid obstacles, the deck, the
         box, the other arm, the carried bunch), for ``C`` candidate actions of each world at once.
+        A move whose reach (see :meth:`move_reach`) stays below the world's :attr:`clearance`
+        touches nothing and is not tested: only the others run through the full test.
 
         Args:
             actions: Candidate actions of every arm, ``(m, C, A, n)``.
@@ -451,21 +459,43 @@ class World:
             ``(m, C, A)`` bool.
         """
         ids = torch.arange(self.num_worlds, device=self.device) if env_ids is None else env_ids
-        m, C = actions.shape[:2]
-        o = self.obstacles
-        soft = self._soft(o.flexible, self.solid)
-        per_candidate = [t[ids].repeat_interleave(C, dim=0) for t in (o.centre, o.rotation, o.half_extents, soft, self.carrying)]
-        q = self.moved_q(actions, self.q[ids]).flatten(0, 1)  # (m C, A, n)
-        contact = self._configured(q, *per_candidate)[-1]  # (m C, A)
-        return contact.view(m, C, -1)
+        q_from = self.q[ids]  # (m, A, n)
+        q = self.moved_q(actions, q_from)  # (m, C, A, n)
+        contact = torch.zeros(q.shape[:-1], dtype=torch.bool, device=self.device)  # (m, C, A)
+        # Every arm moves at once, so the arms' reaches add up (two arms close in on each other)
+        reach = self.move_reach(q_from.unsqueeze(1), q).sum(dim=-1)  # (m, C)
+        unsure = reach + CLEARANCE_SLACK >= self.clearance[ids].amin(dim=-1, keepdim=True)  # (m, C)
+        world, candidate = unsure.nonzero(as_tuple=True)  # (u,) each
+        if world.numel() > 0:
+            o, tested = self.obstacles, ids[world]
+            soft = self._soft(o.flexible[tested], None if self.solid is None else self.solid[tested])
+            geometry = self._configured(
+                q[world, candidate], o.centre[tested], o.rotation[tested], o.half_extents[tested], soft, self.carrying[tested]
+            )
+            contact[world, candidate] = geometry[self._GEOMETRY.index("rigid_contact")]
+        return contact
+
+    def move_reach(self, q_from: torch.Tensor, q_to: torch.Tensor) -> torch.Tensor:
+        """Upper bound of how far any point of each arm's capsules moves from ``q_from`` to ``q_to``
+        ``(..., A, n)``: ``Σ_j |Δq_j| · joint_reach[j]``, ``(..., A)`` (m).
+
+        Every gap between an arm and an obstacle, the deck or the box shrinks by at most its arm's
+        reach (the collector's carried bunch hangs from its tool point), and a gap between two arms
+        by at most the sum of theirs.
+        """
+        return ((q_to - q_from).abs() * self.joint_reach).sum(dim=-1)
 
     def _configured(self, q, centre, rotation, half_extents, soft, carrying, kernels=None):
-        """Joint points, capsules, obstacle distances, closest parameters, carried-bunch distances and
-        terminal contacts of configuration ``q`` ``(m, A, n)``, in the order of :attr:`_GEOMETRY`.
+        """Joint points, capsules, obstacle distances, closest parameters, carried-bunch distances,
+        terminal contacts and clearances of configuration ``q`` ``(m, A, n)``, in the order of
+        :attr:`_GEOMETRY`.
 
         A terminal contact is touching a rigid obstacle (every obstacle outside flexible mode), the
         deck, the collection box or the other arm; the carried bunch touching any of them (or the
-        picker) is a contact of the collector.
+        picker) is a contact of the collector. An arm's clearance ``(m, A)`` is its least gap to
+        anything whose touch is a terminal contact; the collector's also counts the gaps of the bunch
+        hanging from its gripper whether or not it carries one, so that a bunch it takes after the
+        move cannot make the clearance too large.
 
         Args:
             soft: Obstacles whose touch is no terminal contact, ``(m, K)`` (see :meth:`_soft`).
@@ -477,31 +507,36 @@ class World:
         )
         points, capsules = kinematics(q)
         gap, param = distance(capsules, centre, rotation, half_extents)
-        rigid_contact = arm_contacts(capsules, gap, soft)
+        rigid_contact, clearance = arm_contacts(capsules, gap, soft)
         if self.collector is not None:
-            bunch_gap, bunch_contact = bunch_contacts(points, capsules, centre, rotation, half_extents, soft, carrying)
+            bunch_gap, bunch_contact, bunch_clearance = bunch_contacts(
+                points, capsules, centre, rotation, half_extents, soft, carrying
+            )
             rigid_contact = rigid_contact | bunch_contact
+            clearance = torch.minimum(clearance, bunch_clearance)
         else:
             bunch_gap = torch.full(centre.shape[:2], FAR, device=q.device)
-        return q, points, capsules, gap, param, bunch_gap, rigid_contact
+        return q, points, capsules, gap, param, bunch_gap, rigid_contact, clearance
 
     def _arm_contacts(self, capsules, gap, soft):
-        """Whether each arm touches a rigid obstacle, the deck, the box or another arm, ``(m, A)``."""
-        touching_rigid, touching_fixture, touching_arm = self._arm_contact_kinds(capsules, gap, soft)
-        return touching_rigid | touching_fixture | touching_arm
+        """Whether each arm touches a rigid obstacle, the deck, the box or another arm, and its least
+        gap to any of them: ``(m, A)`` each."""
+        clearance = torch.stack(self._arm_gaps_by_kind(capsules, gap, soft)).amin(dim=0)
+        return clearance < 0, clearance
 
-    def _arm_contact_kinds(self, capsules, gap, soft):
-        """Whether each arm touches a rigid obstacle, the deck or the box, and another arm: three ``(m, A)``.
+    def _arm_gaps_by_kind(self, capsules, gap, soft):
+        """Each arm's least gap to a rigid obstacle, to the deck or the box, and to another arm
+        (``FAR`` for a single arm): three ``(m, A)``.
 
         The fixture and arm–arm gaps are computed worlds last (see :meth:`_capsule_obstacle_distance`).
         """
-        touching_rigid = ((gap < 0) & ~soft[:, None, None, :]).flatten(2).any(dim=-1)  # (m, A)
+        rigid = torch.full(gap.shape[:2], FAR, device=gap.device)  # (m, A)
+        if gap.shape[-1] > 0:
+            rigid = gap.masked_fill(soft[:, None, None, :], FAR).flatten(2).amin(dim=-1)
         links = capsules.permute(1, 2, 0, 3, 4)  # (A, L, m, 2, 3)
         fixture = capsule_fixture_gap(links, self.link_radii[:, :, None], self.scene, self.box).amin(dim=1)  # (A, m)
-        touching_arm = torch.zeros_like(touching_rigid)
-        if self.num_arms > 1:
-            touching_arm = self._arm_gaps(links).T < 0
-        return touching_rigid, fixture.T < 0, touching_arm
+        arm = self._arm_gaps(links).T if self.num_arms > 1 else torch.full_like(rigid, FAR)
+        return rigid, fixture.T, arm
 
     def contact_kinds(self) -> dict[str, torch.Tensor]:
         """What each arm touches after the last move, by kind: ``obstacle`` (rigid), ``fixture`` (the deck
@@ -509,19 +544,21 @@ class World:
         ``(B, A)`` bool; their union is the terminal contact. For explaining failures, not the step."""
         o = self.obstacles
         soft = self._soft(o.flexible, self.solid)
-        obstacle, fixture, other_arm = self._arm_contact_kinds(self.link_capsules, self.obstacle_gap, soft)
-        kinds = {"obstacle": obstacle, "fixture": fixture, "other arm": other_arm}
+        gaps = self._arm_gaps_by_kind(self.link_capsules, self.obstacle_gap, soft)
+        kinds = {kind: gap < 0 for kind, gap in zip(("obstacle", "fixture", "other arm"), gaps)}
         if self.collector is not None:
-            _, bunch = self._bunch_contacts(
+            _, bunch, _ = self._bunch_contacts(
                 self.joint_points, self.link_capsules, o.centre, o.rotation, o.half_extents, soft, self.carrying
             )
             kinds["carried bunch"] = bunch
         return kinds
 
     def _bunch_contacts(self, points, capsules, centre, rotation, half_extents, soft, carrying):
-        """The carried bunch's obstacle distances ``(m, K)`` (``FAR`` when nothing is carried) and
-        whether it touches a rigid obstacle, the deck, the box or the picker, as a contact of the
-        collector ``(m, A)``. Computed worlds last (see :meth:`_capsule_obstacle_distance`)."""
+        """The carried bunch's obstacle distances ``(m, K)`` (``FAR`` when nothing is carried), whether
+        it touches a rigid obstacle, the deck, the box or the picker, as a contact of the collector
+        ``(m, A)``, and the least gap to any of them of a bunch hanging from the gripper, carried or
+        not, as a clearance of the collector ``(m, A)`` (``FAR`` for the other arms). Computed worlds
+        last (see :meth:`_capsule_obstacle_distance`)."""
         device = points.device
         bunch = self.bunch_capsule(points[:, self.collector, -1])  # (m, 2, 3)
         top, bottom = bunch.unbind(dim=1)  # (m, 3) each
@@ -530,18 +567,20 @@ class World:
             top, bottom, radius, centre.transpose(0, 1), rotation.transpose(0, 1), half_extents.transpose(0, 1)
         )  # (K, m)
         bunch_gap = bunch_gap.T  # (m, K)
-        touch = ((bunch_gap < 0) & ~soft).any(dim=-1)
-        touch = touch | (capsule_fixture_gap(bunch, radius, self.scene, self.box) < 0)
+        clearance = capsule_fixture_gap(bunch, radius, self.scene, self.box)  # (m,)
+        if bunch_gap.shape[-1] > 0:
+            clearance = torch.minimum(clearance, bunch_gap.masked_fill(soft, FAR).amin(dim=-1))
         if self.picker is not None:
             picker = capsules[:, self.picker].transpose(0, 1)  # (L, m, 2, 3)
             picker_gap = capsule_capsule_distance(
                 top, bottom, radius, picker[:, :, 0], picker[:, :, 1], self.link_radii[self.picker][:, None]
             ).amin(dim=0)  # fmt: skip
-            touch = touch | (picker_gap < 0)
-        touch = touch & carrying
+            clearance = torch.minimum(clearance, picker_gap)
+        touch = (clearance < 0) & carrying
         bunch_gap = torch.where(carrying.unsqueeze(-1), bunch_gap, torch.full_like(bunch_gap, FAR))
         collector = torch.arange(self.num_arms, device=device) == self.collector
-        return bunch_gap, touch.unsqueeze(-1) & collector
+        clearance = torch.where(collector, clearance.unsqueeze(-1), FAR)
+        return bunch_gap, touch.unsqueeze(-1) & collector, clearance
 
     def bunch_capsule(self, gripper: torch.Tensor) -> torch.Tensor:
         """The carried bunch hanging from gripper points ``(m, 3)``: capsule segments ``(m, 2, 3)``."""

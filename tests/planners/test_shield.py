@@ -21,15 +21,22 @@ def test_contact_if_moved_predicts_the_contact_of_the_move(task):
     world = env.world
     generator = torch.Generator().manual_seed(1)
     predicted_contacts = 0
+    ruled_out = 0
     for _ in range(60):
-        candidates = torch.randn(world.num_worlds, 3, world.num_arms, world.n_joints, generator=generator).sign()
+        speed = torch.rand(world.num_worlds, 3, 1, 1, generator=generator)  # small moves that the clearance rules out too
+        candidates = torch.randn(world.num_worlds, 3, world.num_arms, world.n_joints, generator=generator).sign() * speed
+        if world.collector is not None:  # a bunch taken or placed since the last move
+            world.carrying.copy_(torch.rand(world.num_worlds, generator=generator) < 0.5)
         predicted = world.contact_if_moved(candidates)  # (B, 3, A)
+        reach = world.move_reach(world.q.unsqueeze(1), world.moved_q(candidates)).sum(dim=-1)  # (B, 3)
+        ruled_out += int((reach < world.clearance.amin(dim=-1, keepdim=True)).sum())
         some = torch.tensor([2, 5, 11])
         assert torch.equal(world.contact_if_moved(candidates[some], some), predicted[some])  # a subset of worlds
         world.move(candidates[:, 1])
         assert torch.equal(predicted[:, 1], world.rigid_contact)
         predicted_contacts += int(predicted.sum())
     assert predicted_contacts > 0  # contacts were predicted, not only their absence
+    assert ruled_out > 0  # and moves were ruled safe by the clearance alone
 
 
 def reckless_actor(obs, env_ids=None):

@@ -52,6 +52,23 @@ def test_any_urdf_arm_matches_pytorch_kinematics(tmp_path):
         arm.inverse(torch.zeros(3))
 
 
+@pytest.mark.parametrize("which", ["paper", "other"])
+def test_no_capsule_point_moves_farther_than_the_joint_reach_allows(which, tmp_path):
+    if which == "paper":
+        arm = Arm.paper()
+    else:
+        path = tmp_path / "other.urdf"
+        path.write_text(OTHER_URDF)
+        arm = Arm.from_urdf(path, tool_link="hand", base_position=(0.1, -0.2, 0.3), base_yaw=0.5, tool_length=0.3)
+    generator = torch.Generator().manual_seed(0)
+    q = arm.joint_lower + torch.rand(4000, arm.n_joints, generator=generator) * (arm.joint_upper - arm.joint_lower)
+    dq = (torch.rand(4000, arm.n_joints, generator=generator) * 2 - 1) * torch.rand(4000, 1, generator=generator) * 0.2
+    moved = (arm.link_segments(q + dq) - arm.link_segments(q)).norm(dim=-1).flatten(1).amax(dim=-1)  # (4000,)
+    bound = (dq.abs() * arm.joint_reach).sum(dim=-1)
+    assert (moved <= bound + 1e-5).all()
+    assert (moved > 0.5 * bound).any()  # a bound of the right size, not one that rules nothing out
+
+
 def test_generated_urdf_file_round_trips(tmp_path):
     path = tmp_path / "paper.urdf"
     path.write_text(dh_to_urdf(PAPER_DH))

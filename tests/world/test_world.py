@@ -115,6 +115,26 @@ def test_arms_touching_each_other_is_a_rigid_contact_for_both():
     assert not kinds["obstacle"].any() and not kinds["carried bunch"].any()
 
 
+@pytest.mark.parametrize("task", ["pick", "dual"])
+def test_a_move_closes_no_more_of_the_clearance_than_its_reach(task):
+    world = multipick.make_vec_env(task, num_envs=64, seed=5).world
+    generator = torch.Generator().manual_seed(2)
+    inside = 0
+    for step in range(40):
+        before, q_before = world.clearance.amin(dim=-1), world.q.clone()  # (B,), (B, A, n)
+        speed = torch.rand(64, 1, 1, generator=generator)
+        world.move((torch.rand(world.q.shape, generator=generator) * 2 - 1) * speed)
+        world.carrying.copy_(torch.rand(64, generator=generator) < 0.5)  # a bunch taken or placed after the move
+        world.move(torch.zeros_like(world.q))  # the contacts and clearance with that bunch
+        reach = world.move_reach(q_before, world.q).sum(dim=-1)  # (B,) every arm's reach
+        assert (world.clearance.amin(dim=-1) >= before - reach - 1e-5).all(), step
+        assert (world.clearance[world.rigid_contact] < 0).all()  # a contact is a negative clearance
+        if task == "pick":
+            assert torch.equal(world.rigid_contact, world.clearance < 0)
+        inside += int((reach < before).sum())
+    assert inside > 100  # many moves stayed inside their clearance
+
+
 # ---------------------------------------------------------------------- dual: bunches, cells, the carried bunch
 def _dual(num_envs=128, **overrides):
     return multipick.make_vec_env("dual", num_envs=num_envs, seed=3, **overrides).world
@@ -182,6 +202,11 @@ def test_the_carried_bunch_collides_only_while_carried():
     assert world.bunch_gap[0, 0] < 0 and world.bunch_gap[1, 0] > 5
     kinds = world.contact_kinds()
     assert kinds["carried bunch"].tolist() == collided.tolist() and not kinds["obstacle"].any()
+    # The clearance counts the bunch under the gripper, carried or not: a bunch taken next cannot outrun it
+    assert (world.clearance[:, 1] < 0).all() and (world.clearance[:, 0] > 0).all()
+    taken = torch.zeros(2, 1, 2, 4)
+    world.carrying[:] = True
+    assert world.contact_if_moved(taken)[:, 0].tolist() == [[False, True], [False, True]]
 
 
 def test_contact_kinds_name_what_each_arm_touches():
