@@ -326,12 +326,19 @@ class World:
                 self.arms, self.roles, self.scene, block, self.start_points, self.box, self._bunch_round
             )
             cells = assign_cells(block, self.num_bunches, self.num_cells)
-            parts.append((stem, hold, cells, goal_q, *self._draw_obstacles(block, stem, hold, cells, goal_q)))
+            *obstacles, start_q = self._draw_obstacles(block, stem, hold, cells, goal_q)
+            centre, rotation, half_extents, flexible, present = obstacles
+            # The start pose's geometry, by the move's own (compiled) kernels: a draw of the whole
+            # batch shares their compiled code, and the draw's own graph stays small
+            carrying = torch.full((chunk,), self.start_holding, device=self.device)
+            soft = self._soft(flexible & present, None)
+            geometry = self._configured(start_q, centre, rotation, half_extents, soft, carrying, self._kernels)
+            parts.append((stem, hold, cells, goal_q, *obstacles, *geometry))
         return [torch.cat(field)[:m] for field in zip(*parts)]
 
     def _obstacles_for(self, keys, stem, hold, cells, goal_q):
         """Obstacles of new scenes near each arm's way to its targets, clear of every target and pose,
-        then the geometry of the episode's start pose among them.
+        and the episode's start pose.
 
         Slot ``k`` lies near line ``k mod (N · A)``: from arm ``a``'s start tool point to its point
         of bunch ``j`` (the stem for the picker, the hold point for the collector), or, when the
@@ -381,10 +388,7 @@ class World:
             torch.cat(keep_capsules, dim=1), torch.cat(keep_radii), torch.cat(keep_gaps),
         )  # fmt: skip
         o = obstacles
-        carrying = torch.full((m,), self.start_holding, device=self.device)
-        soft = self._soft(o.flexible & o.present, None)
-        geometry = self._configured(start_q, o.centre, o.rotation, o.half_extents, soft, carrying)
-        return o.centre, o.rotation, o.half_extents, o.flexible, o.present, *geometry
+        return o.centre, o.rotation, o.half_extents, o.flexible, o.present, start_q
 
     def _cell_poses(self) -> torch.Tensor:
         """The collector's inverse-kinematics pose at every cell; a cell it cannot reach is a ``ValueError``."""
