@@ -14,12 +14,13 @@ import torch
 
 from multipick.geometry.distance import capsule_capsule_distance, capsule_obb_distance
 from multipick.world.scene import fixture_gap
-from multipick.world.world import World
+from multipick.world.world import CLEARANCE_SLACK, World
 
 # Gap every checked configuration keeps (m): the float rounding of a followed path is far below it.
 PLANNING_MARGIN = 0.002
-# The least gap that still covers that rounding (m): for a start that stands inside PLANNING_MARGIN.
-ROUNDING_MARGIN = 1e-4
+# The least gap that still covers that rounding (m), the world's own allowance for it: for a start
+# that stands inside PLANNING_MARGIN.
+ROUNDING_MARGIN = CLEARANCE_SLACK
 
 
 class ArmSpace:

@@ -31,7 +31,8 @@ from multipick.world.scene import (
 
 # Gap reported for pairs beyond any use (observations clip well below it).
 FAR = 10.0
-# Slack (m) above float rounding by which a clearance must exceed a move's reach to rule out its contact.
+# Gap (m) that covers the float rounding of a computed gap: a clearance must exceed a move's reach
+# by it to rule out the move's contact.
 CLEARANCE_SLACK = 1e-4
 # Most worlds whose scenes are drawn in one call.
 DRAW_CHUNK = 128
