@@ -1,8 +1,16 @@
-"""Settings of every test process: threads per test worker, the longest test files first."""
+"""Settings of every test process: threads per test worker, idle threads that sleep, the longest
+test files first."""
 
 import os
 
-import torch
+# The test workers and the training processes they launch share the machine's cores. An idle
+# OpenMP thread then sleeps instead of spinning for the next parallel region (libgomp spins by
+# default), which would take a core from another process: the suite needed about a fifth less
+# CPU time with it. Set before torch loads libgomp, which reads it once; launched processes
+# inherit it.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch  # noqa: E402
 
 # Test workers share the machine's cores (``pytest -n``): each computes on its share of them.
 _workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))

@@ -39,8 +39,23 @@ _GOLDEN = 0.6180339887498949
 
 # ------------------------------------------------------------------ layout helpers
 def _batch_shape(*shapes: torch.Size) -> torch.Size:
-    """Broadcast shape of the leading (batch) dims."""
-    return torch.broadcast_shapes(*shapes)
+    """Broadcast shape of the leading (batch) dims.
+
+    Eager calls broadcast the sizes here: ``torch.broadcast_shapes`` costs about 0.1 ms a call on
+    CPU (its reference implementation checks symbolic sizes), as much as several small kernels.
+    A compiled trace keeps ``torch.broadcast_shapes``, which reasons about symbolic sizes.
+    """
+    if torch.compiler.is_compiling():
+        return torch.broadcast_shapes(*shapes)
+    ndim = max(len(shape) for shape in shapes)
+    batch = [1] * ndim
+    for shape in shapes:
+        for dim, size in enumerate(shape, start=ndim - len(shape)):
+            if size != 1:
+                if batch[dim] not in (1, size):
+                    raise ValueError(f"batch shapes {[tuple(s) for s in shapes]} do not broadcast")
+                batch[dim] = size
+    return torch.Size(batch)
 
 
 def _components(x: torch.Tensor, ndim: int, trailing: int = 1) -> torch.Tensor:
@@ -50,10 +65,15 @@ def _components(x: torch.Tensor, ndim: int, trailing: int = 1) -> torch.Tensor:
     other component-first tensors of ``ndim`` batch dims. The copy is made before any
     broadcasting, so it costs the size of ``x``, not of the batch.
     """
-    lead = x.shape[: x.dim() - trailing]
-    x = x.reshape((1,) * (ndim - len(lead)) + tuple(x.shape))
-    stacked = torch.stack(x.flatten(-trailing).unbind(-1))  # (3 ** trailing, *lead)
-    return stacked.view(*x.shape[x.dim() - trailing :], *stacked.shape[1:])
+    lead = x.dim() - trailing
+    x = x.reshape((1,) * (ndim - lead) + tuple(x.shape))
+    # A compiled trace stacks the components: compiled with the copy below (and the kinematics'
+    # eager cosines), dual's step at 4096 worlds took twice as long
+    if torch.compiler.is_compiling():
+        stacked = torch.stack(x.flatten(-trailing).unbind(-1))  # (3 ** trailing, *lead)
+        return stacked.view(*x.shape[x.dim() - trailing :], *stacked.shape[1:])
+    # Eager: one copy into the new order, fewer operations (a permuted view would alias the input)
+    return x.permute(*range(ndim, ndim + trailing), *range(ndim)).clone(memory_format=torch.contiguous_format)
 
 
 def _to_box_frame(vector: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:

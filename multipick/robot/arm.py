@@ -161,6 +161,11 @@ class Arm:
         # zero entries of the offsets cost nothing.
         columns = list(self.base_rotation.unbind(-1))
         position = self.base_position.expand(*q.shape[:-1], 3)
+        # Eager: every joint's cosine and sine in two operations (..., n, 1), not two a joint; a
+        # compiled trace takes them joint by joint, which it fuses into each joint's products
+        eager = not torch.compiler.is_compiling()
+        if eager:
+            cosines, sines = torch.cos(q).unsqueeze(-1), torch.sin(q).unsqueeze(-1)
         points = []
         for step in self._steps:
             position = _add_combination(position, columns, step.translation)
@@ -169,8 +174,11 @@ class Arm:
             if step.joint_index < 0:
                 continue
             points.append(position)
-            angle = q[..., step.joint_index].unsqueeze(-1)
-            c, s = torch.cos(angle), torch.sin(angle)
+            if eager:
+                c, s = cosines[..., step.joint_index, :], sines[..., step.joint_index, :]
+            else:
+                angle = q[..., step.joint_index].unsqueeze(-1)
+                c, s = torch.cos(angle), torch.sin(angle)
             if step.axis_is_z:
                 x, y, z = columns
                 columns = [c * x + s * y, c * y - s * x, z]

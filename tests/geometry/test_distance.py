@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from multipick.geometry.distance import (
+    _batch_shape,
     capsule_capsule_distance,
     capsule_obb_distance,
     obb_support_half_widths,
@@ -244,6 +245,21 @@ def test_segment_obb_distance_hand_cases():
     start, end = torch.tensor([3.0, 0.0, -5.0], dtype=F64), torch.tensor([3.0, 0.0, 5.0], dtype=F64)
     d, t = segment_obb_distance(start, end, centre, _rot_z(math.pi / 4), half)
     assert d.item() == pytest.approx(3.0 - math.sqrt(2.0), abs=1e-12) and 0.4 - 1e-12 <= t.item() <= 0.6 + 1e-12
+
+
+def test_batch_shapes_broadcast_as_torch_broadcasts_them_and_mismatches_are_named():
+    # The distances broadcast their inputs' batch shapes without torch.broadcast_shapes (slow eager)
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(500):
+        full = torch.randint(1, 4, (int(torch.randint(0, 5, (1,), generator=generator)),), generator=generator)
+        shapes = []
+        for _ in range(int(torch.randint(1, 5, (1,), generator=generator))):
+            kept = full[int(torch.randint(0, full.numel() + 1, (1,), generator=generator)) :]
+            ones = torch.rand(kept.shape, generator=generator) < 0.4
+            shapes.append(torch.Size(torch.where(ones, 1, kept).tolist()))
+        assert _batch_shape(*shapes) == torch.broadcast_shapes(*shapes), shapes
+    with pytest.raises(ValueError, match="do not broadcast"):
+        segment_obb_distance(torch.zeros(4, 2, 3), torch.ones(4, 2, 3), torch.zeros(3, 2, 3), torch.eye(3), torch.ones(3))
 
 
 def test_segment_obb_distance_broadcasts():
