@@ -5,9 +5,9 @@ import os
 
 # The test workers and the training processes they launch share the machine's cores. An idle
 # OpenMP thread then sleeps instead of spinning for the next parallel region (libgomp spins by
-# default), which would take a core from another process: the suite needed about a fifth less
-# CPU time with it. Set before torch loads libgomp, which reads it once; launched processes
-# inherit it.
+# default), which would take a core from another process: the files that launch training
+# processes needed a tenth less CPU time with it, the whole suite a fifth less in one run. Set
+# before torch loads libgomp, which reads it once; launched processes inherit it.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import torch  # noqa: E402
