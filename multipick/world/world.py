@@ -535,9 +535,10 @@ class World:
 
         The fixture and arm–arm gaps are computed worlds last (see :meth:`_capsule_obstacle_distance`).
         """
-        rigid = torch.full(gap.shape[:2], FAR, device=gap.device)  # (m, A)
         if gap.shape[-1] > 0:
-            rigid = gap.masked_fill(soft[:, None, None, :], FAR).flatten(2).amin(dim=-1)
+            rigid = gap.masked_fill(soft[:, None, None, :], FAR).flatten(2).amin(dim=-1)  # (m, A)
+        else:  # no obstacle slot
+            rigid = torch.full(gap.shape[:2], FAR, device=gap.device)
         links = capsules.permute(1, 2, 0, 3, 4)  # (A, L, m, 2, 3)
         fixture = capsule_fixture_gap(links, self.link_radii[:, :, None], self.scene, self.box).amin(dim=1)  # (A, m)
         arm = self._arm_gaps(links).T if self.num_arms > 1 else torch.full_like(rigid, FAR)
