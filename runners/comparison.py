@@ -126,7 +126,7 @@ def evaluate_method(
     check_method(method, task, policy)
     overrides = dict(overrides or {})
     parts, joint_paths, plan_times, no_path, causes, shielded = [], [], [], 0, CollisionCauses(), []
-    fallbacks, fallback_seconds = [], 0.0
+    fallbacks, blocked_fallbacks, fallback_seconds = [], [], 0.0
     for first in range(0, episodes, BATCH):
         count = min(BATCH, episodes - first)
         env = multipick.make_vec_env(task, num_envs=count, seed=seed + first, device=device, **overrides)
@@ -146,6 +146,7 @@ def evaluate_method(
             shielded.append(act.interventions.cpu())
         if isinstance(act, SafetyShield) and isinstance(act.act, PlannerFallback):
             fallbacks.append(act.act.fallbacks.cpu())
+            blocked_fallbacks.append(act.act.blocked_fallbacks.cpu())
             fallback_seconds += act.act.planning_seconds
     results = EpisodeResults.concatenate(parts)
     agents = tuple(results.stats)
@@ -168,7 +169,7 @@ def evaluate_method(
         no_path=no_path,
         collision_causes=causes.shares(episodes),
         **shield_figures(torch.cat(shielded) if shielded else None),
-        **fallback_figures(torch.cat(fallbacks) if fallbacks else None, fallback_seconds),
+        **fallback_figures(fallbacks and (torch.cat(fallbacks), torch.cat(blocked_fallbacks)), fallback_seconds),
         per_episode={"success": success.tolist(), "tool_path_m": tool_path.tolist(), "joint_path_rad": joint_path.tolist()},
     )
     return summary
@@ -250,13 +251,16 @@ def first_move_latency(method, task, seed, overrides, device, policy=None, apf=N
     return 1e3 * statistics.median(times)
 
 
-def fallback_figures(fell_back: torch.Tensor | None, seconds: float) -> dict:
-    """The share of episodes that fell back on RRT-Connect and the planning time per target, from
-    the per-world flags ``(episodes,)`` and the planning seconds; nothing for a method without it."""
-    if fell_back is None:
+def fallback_figures(flags: tuple[torch.Tensor, torch.Tensor] | None, seconds: float) -> dict:
+    """The share of episodes that fell back on RRT-Connect, the share that did because the shield
+    kept replacing their moves, and the planning time per target, from the per-world flags of
+    both ``(episodes,)`` each and the planning seconds; nothing for a method without a fallback."""
+    if not flags:
         return {}
+    fell_back, blocked = flags
     return {
         "fallback_episode_rate": fell_back.double().mean().item(),
+        "fallback_blocked_episode_rate": blocked.double().mean().item(),
         "fallback_planning_ms_per_target": 1e3 * seconds / max(1, fell_back.numel()),
     }
 
@@ -308,7 +312,8 @@ def format_comparison(results: list[dict], common: dict) -> str:
                          f"in {r['shielded_episode_rate']:.1%} of the episodes")  # fmt: skip
         if "fallback_episode_rate" in r:
             lines.append(f"  {r['method']}: RRT-Connect took over {r['fallback_episode_rate']:.1%} of the episodes "
-                         f"(planning {r['fallback_planning_ms_per_target']:.3f} ms per target, inside the decision time)")  # fmt: skip
+                         f"({r['fallback_blocked_episode_rate']:.1%} as the shield kept blocking the policy, the others stalled; "
+                         f"planning {r['fallback_planning_ms_per_target']:.3f} ms per target, inside the decision time)")  # fmt: skip
     if len(results) > 1:
         lines.append(f"  on the {common['episodes']} scenes every method solved:")
         reference = common.get("rrt-connect")

@@ -3,7 +3,9 @@
 A learned policy that does not collide can still fail by settling short of its target (a local
 minimum: it keeps still, or circles, until the episode runs out). :class:`PlannerFallback` watches
 the tool's distance to its target in every world; once a world has gone ``stall_steps`` steps
-without coming ``min_progress`` closer than it was at its last progress, it plans an RRT-Connect path from
+without coming ``min_progress`` closer than it was at its last progress, or a
+:class:`~multipick.planners.shield.SafetyShield` around it has replaced ``blocked_steps`` of its
+moves since then (the policy keeps pushing into something), it plans an RRT-Connect path from
 where the arm stands to the target and follows it to the end of the episode, one straight move
 per segment, as the ``rrt-connect`` method does. Worlds that keep making progress never plan, so
 the planner's cost falls only on the few episodes that need it. One arm, one target: ``pick``.
@@ -39,11 +41,14 @@ class FallbackConfig:
     """Steps without getting ``min_progress`` closer to the target than at the last progress, after which the planner takes over."""
     min_progress: float = 0.001
     """Distance (m) the tool must gain on its best so far for a step to count as progress."""
+    blocked_steps: int = 5
+    """Moves replaced by a safety shield since the last progress, after which the planner takes over."""
 
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
         check_range("stall_steps", self.stall_steps, 1)
         check_range("min_progress", self.min_progress, 0.0)
+        check_range("blocked_steps", self.blocked_steps, 1)
 
 
 class PlannerFallback:
@@ -58,6 +63,8 @@ class PlannerFallback:
     Attributes:
         plans: The plan of every world that fell back, by world index (its waypoints None when none was found).
         fallbacks: Whether each world's episode fell back on the planner, ``(B,)`` bool.
+        blocked_fallbacks: Of those, the worlds that fell back because a shield kept replacing their
+            moves, ``(B,)`` bool (the others had stalled).
     """
 
     def __init__(
@@ -72,11 +79,14 @@ class PlannerFallback:
         self.rrt = rrt
         self.agent = env.agents[0]
         self.targets = env.task.targets(env.world)[:, 0].clone()  # (B, 3) each world's target
-        self.best = self._distance()  # (B,) the tool's distance at its last progress
+        self.best = self._distance(torch.arange(env.num_envs, device=env.device))  # (B,) the tool's distance at its last progress
         # (B,) steps taken without progress; the first call comes before any step, so it counts none
         self.since_progress = torch.full((env.num_envs,), -1, dtype=torch.int64, device=env.device)
+        self.replaced = torch.zeros_like(self.since_progress)  # (B,) moves a shield replaced since the last progress
+        self._any_replaced = False  # whether a shield has replaced any move yet (saves the resets until then)
         self.plans: dict[int, PlannedPath] = {}
         self.fallbacks = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)  # (B,) worlds that planned
+        self.blocked_fallbacks = torch.zeros_like(self.fallbacks)  # (B,) of those, the ones a shield kept blocking
         self.following = torch.zeros_like(self.fallbacks)  # (B,) worlds that follow a path found
         self.checked = torch.zeros_like(self.fallbacks)  # (B,) of those, the ones whose path kept a margin
         # The paths found, padded to the longest, (B, P, n); their waypoint counts and the waypoint approached, (B,)
@@ -84,29 +94,40 @@ class PlannerFallback:
         self._count = torch.ones(env.num_envs, dtype=torch.int64, device=env.device)
         self._index = torch.zeros_like(self._count)
 
-    def _distance(self) -> torch.Tensor:
-        """The tool's distance to its target in every world, ``(B,)``."""
-        return (self.env.world.tool_point[:, 0] - self.targets).norm(dim=-1)
+    def _distance(self, env_ids: torch.Tensor) -> torch.Tensor:
+        """The tool's distance to its target in the worlds ``env_ids`` ``(m,)``, ``(m,)``."""
+        tool = self.env.world.tool_point.index_select(0, env_ids)[:, 0]  # (m, 3)
+        return (tool - self.targets.index_select(0, env_ids)).norm(dim=-1)
 
     def __call__(self, observations: dict[str, torch.Tensor], env_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """This step's actions for the worlds ``env_ids`` ``(m,)`` (default: all): the policy's, or the plan's."""
         env = self.env
         ids = torch.arange(env.num_envs, device=env.device) if env_ids is None else env_ids.to(env.device)
-        # Progress since the last call: a world that stalled plans once
-        distance = self._distance()[ids]
-        gained = distance < self.best[ids] - self.config.min_progress
-        self.best[ids] = torch.where(gained, distance, self.best[ids])  # slow but steady progress counts too
-        self.since_progress[ids] = torch.where(gained, 0, self.since_progress[ids] + 1)
-        stalled = (self.since_progress[ids] >= self.config.stall_steps) & ~self.fallbacks[ids]
+        # Progress since the last call: a world that stalled, or that a shield kept blocking, plans once
+        # (index_select and index_copy_, a few microseconds cheaper than indexing, at every step)
+        take = lambda state: state.index_select(0, ids)  # noqa: E731
+        distance = self._distance(ids)
+        best, fell_back = take(self.best), take(self.fallbacks)
+        gained = distance < best - self.config.min_progress
+        self.best.index_copy_(0, ids, torch.where(gained, distance, best))  # slow but steady progress counts too
+        since_progress = torch.where(gained, 0, take(self.since_progress) + 1)
+        self.since_progress.index_copy_(0, ids, since_progress)
+        stalled = (since_progress >= self.config.stall_steps) & ~fell_back
+        if self._any_replaced:
+            replaced = torch.where(gained, 0, take(self.replaced))
+            self.replaced.index_copy_(0, ids, replaced)
+            blocked = (replaced >= self.config.blocked_steps) & ~fell_back & ~stalled
+            self.blocked_fallbacks[ids] |= blocked
+            stalled |= blocked
         for world in ids[stalled].tolist():
             self._plan(world)
         # The plan for the worlds that fell back, the policy for the others
-        following = self.following[ids]
+        following = take(self.following)
         action = torch.zeros(ids.shape[0], env.action_dim, device=env.device)  # (m, n)
         if not bool(following.all()):
             rows = (~following).nonzero().squeeze(-1)
             chosen = self.act({agent: o.index_select(0, rows) for agent, o in observations.items()}, ids[rows])
-            action[rows] = chosen[self.agent].to(env.device)
+            action.index_copy_(0, rows, chosen[self.agent].to(env.device))
         if bool(following.any()):  # the next straight move along each path, as rrt-connect's follower moves
             rows = following.nonzero().squeeze(-1)
             world = ids[rows]
@@ -114,6 +135,11 @@ class PlannerFallback:
                 env.world.q[world, 0], self._paths[world], self._index[world], self._count[world], env.world.action_step
             )
         return {self.agent: action}
+
+    def replaced_moves(self, env_ids: torch.Tensor) -> None:
+        """Told by a shield that it replaced this step's moves of the worlds ``env_ids`` ``(j,)``."""
+        self.replaced[env_ids] += 1
+        self._any_replaced = True
 
     def checked_moves(self, env_ids: torch.Tensor) -> torch.Tensor:
         """Whether the moves of the worlds ``env_ids`` ``(m,)`` at this step follow a path checked with

@@ -12,6 +12,8 @@ policy find its way round (the next observation differs), as a robot's safety co
 A shielded actor that plans some worlds' moves itself on the same collision model (such as
 :class:`~multipick.planners.fallback.PlannerFallback` following an RRT-Connect path checked with
 a margin) says which with a ``checked_moves(env_ids)`` method; the shield does not test those again.
+An actor with a ``replaced_moves(env_ids)`` method is told which worlds' moves the shield replaced
+(the fallback hands a world the shield keeps blocking to its planner).
 """
 
 from __future__ import annotations
@@ -51,6 +53,8 @@ class SafetyShield:
             ``(m, D)`` of the worlds ``env_ids`` ``(m,)`` → their actions ``(m, n)``. If it has a
             ``checked_moves(env_ids)`` method, the ``(m,)`` bool it returns after the call marks the
             moves already checked against the environment's collision model, which pass untested.
+            If it has a ``replaced_moves(env_ids)`` method, it is called with the worlds ``(j,)``
+            whose moves were replaced, whenever there are any.
         config: Shield settings.
 
     Attributes:
@@ -76,6 +80,7 @@ class SafetyShield:
         ids = torch.arange(env.num_envs, device=env.device) if env_ids is None else env_ids.to(env.device)
         proposed = self.act(observations, ids)
         checked_moves = getattr(self.act, "checked_moves", None)
+        replaced_moves = getattr(self.act, "replaced_moves", None)
         with torch.inference_mode():  # no autograd bookkeeping: the test launches many small operations
             action = torch.stack([proposed[agent].to(env.device) for agent in env.agents], dim=1).clamp(-1.0, 1.0)  # (m, A, n)
             tested = torch.arange(ids.shape[0], device=env.device)  # (t,) the rows whose move is tested
@@ -87,6 +92,8 @@ class SafetyShield:
                 if blocked.numel() > 0:
                     action[blocked] = self.safe_alternatives(action[blocked], ids[blocked])
                     self.interventions[ids[blocked]] += 1
+                    if replaced_moves is not None:
+                        replaced_moves(ids[blocked])
         return {agent: action[:, a] for a, agent in enumerate(env.agents)}
 
     def safe_alternatives(self, action: torch.Tensor, env_ids: torch.Tensor) -> torch.Tensor:

@@ -463,22 +463,25 @@ class World:
         Returns:
             ``(m, C, A)`` bool.
         """
+        # index_select, not indexing: a few microseconds less a call, which the shield makes every step
         ids = torch.arange(self.num_worlds, device=self.device) if env_ids is None else env_ids
-        q_from = self.q[ids]  # (m, A, n)
+        q_from = self.q.index_select(0, ids)  # (m, A, n)
         q = self.moved_q(actions, q_from)  # (m, C, A, n)
-        contact = torch.zeros(q.shape[:-1], dtype=torch.bool, device=self.device)  # (m, C, A)
         # Every arm moves at once, so the arms' reaches add up (two arms close in on each other)
         reach = self.move_reach(q_from.unsqueeze(1), q).sum(dim=-1)  # (m, C)
-        unsure = reach + CLEARANCE_SLACK >= self.clearance[ids].amin(dim=-1, keepdim=True)  # (m, C)
-        world, candidate = unsure.nonzero(as_tuple=True)  # (u,) each
-        if world.numel() > 0:
-            o, tested = self.obstacles, ids[world]
-            soft = self._soft(o.flexible[tested], None if self.solid is None else self.solid[tested])
+        unsure = reach + CLEARANCE_SLACK >= self.clearance.index_select(0, ids).amin(dim=-1, keepdim=True)  # (m, C)
+        rows = unsure.flatten().nonzero().squeeze(-1)  # (u,) the unsure moves, as world × C + candidate
+        contact = torch.zeros(unsure.numel(), self.num_arms, dtype=torch.bool, device=self.device)  # (m C, A)
+        if rows.numel() > 0:
+            o, tested = self.obstacles, ids.index_select(0, rows.div(unsure.shape[1], rounding_mode="floor"))
+            take = lambda field: field.index_select(0, tested)  # noqa: E731
+            soft = self._soft(take(o.flexible), None if self.solid is None else take(self.solid))
             geometry = self._configured(
-                q[world, candidate], o.centre[tested], o.rotation[tested], o.half_extents[tested], soft, self.carrying[tested]
-            )
-            contact[world, candidate] = geometry[self._GEOMETRY.index("rigid_contact")]
-        return contact
+                q.flatten(0, 1).index_select(0, rows), take(o.centre), take(o.rotation), take(o.half_extents), soft,
+                take(self.carrying),
+            )  # fmt: skip
+            contact.index_copy_(0, rows, geometry[self._GEOMETRY.index("rigid_contact")])
+        return contact.view(*unsure.shape, self.num_arms)
 
     def move_reach(self, q_from: torch.Tensor, q_to: torch.Tensor) -> torch.Tensor:
         """Upper bound of how far any point of each arm's capsules moves from ``q_from`` to ``q_to``

@@ -7,12 +7,12 @@ import multipick
 from multipick.env.episodes import run_episodes
 from multipick.planners.fallback import FallbackConfig, PlannerFallback
 from multipick.planners.follower import PathFollower
-from multipick.planners.shield import SafetyShield
+from multipick.planners.shield import SafetyShield, ShieldConfig
 from runners.comparison import method_actor
 
 
-def fresh_env(task: str = "pick", num_envs: int = 4, seed: int = 11):
-    env = multipick.make_vec_env(task, num_envs=num_envs, seed=seed)
+def fresh_env(task: str = "pick", num_envs: int = 4, seed: int = 11, **overrides):
+    env = multipick.make_vec_env(task, num_envs=num_envs, seed=seed, **overrides)
     env.autoreset = False
     return env
 
@@ -81,8 +81,40 @@ def test_the_progress_that_counts_resets_the_stall():
     assert fallback.since_progress.tolist() == [1, 3] and list(fallback.plans) == [1]
 
 
+def pushing_actor(obs, env_ids):
+    """Full speed, every joint the same way in every world: it pushes into whatever it meets."""
+    return {"picker": torch.tensor([[1.0, -1.0, 1.0, 1.0]]).expand(env_ids.shape[0], 4)}
+
+
+def test_a_world_the_shield_keeps_blocking_plans_without_waiting_for_the_stall():
+    env = fresh_env(num_envs=3)
+    fallback = PlannerFallback(env, still_actor, FallbackConfig(stall_steps=100, min_progress=0.0, blocked_steps=2))
+    obs = env.observations()
+    fallback(obs)
+    fallback.replaced_moves(torch.tensor([1, 2]))
+    fallback(obs)
+    fallback.best[2] = 10.0  # world 2 comes closer than ever at the next step: its replaced move no longer counts
+    fallback.replaced_moves(torch.tensor([1, 2]))
+    fallback(obs)
+    assert list(fallback.plans) == [1]  # two moves replaced since its last progress
+    assert fallback.blocked_fallbacks.tolist() == [False, True, False]
+    assert fallback.replaced.tolist() == [0, 2, 0] and fallback.since_progress.tolist() == [2, 2, 0]
+
+
+def test_a_shielded_fallback_plans_for_the_worlds_the_shield_blocks():
+    env = fresh_env(num_envs=12, seed=3, max_steps=90)
+    fallback = PlannerFallback(env, pushing_actor, FallbackConfig(stall_steps=100))
+    shield = SafetyShield(env, fallback, ShieldConfig(candidates=16))
+    run_episodes(env, shield, act_on_running=True)
+    assert fallback.blocked_fallbacks.any()  # no episode is long enough to stall: every plan came from the shield's blocks
+    assert torch.equal(fallback.blocked_fallbacks, fallback.fallbacks)
+    assert (shield.interventions[fallback.fallbacks] >= fallback.config.blocked_steps).all()
+
+
 def test_bad_fallback_input_is_refused():
     with pytest.raises(ValueError, match="stall_steps=0 is out of range"):
         PlannerFallback(fresh_env(), still_actor, FallbackConfig(stall_steps=0))
+    with pytest.raises(ValueError, match="blocked_steps=0 is out of range"):
+        PlannerFallback(fresh_env(), still_actor, FallbackConfig(blocked_steps=0))
     with pytest.raises(ValueError, match="drives one arm"):
         PlannerFallback(fresh_env("dual"), still_actor)

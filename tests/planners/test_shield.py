@@ -83,6 +83,29 @@ def test_the_shield_does_not_test_the_moves_its_actor_checked():
     assert (shield.interventions[~even] > 0).any() and not shielded["collided"][~even].bool().any()
 
 
+class Told:
+    """The reckless actor, recording the worlds whose moves the shield says it replaced."""
+
+    def __init__(self, num_worlds):
+        self.replaced = torch.zeros(num_worlds, dtype=torch.int64)
+
+    def __call__(self, obs, env_ids):
+        return reckless_actor(obs)
+
+    def replaced_moves(self, env_ids):
+        assert env_ids.unique().numel() == env_ids.numel()
+        self.replaced[env_ids] += 1
+
+
+def test_the_shield_tells_its_actor_every_move_it_replaced():
+    env = fresh_env("pick", 12, max_steps=30)
+    actor = Told(12)
+    shield = SafetyShield(env, actor, ShieldConfig(candidates=16))
+    run_episodes(env, shield, act_on_running=True)
+    assert shield.interventions.sum() > 0
+    assert torch.equal(actor.replaced, shield.interventions)
+
+
 def test_a_shield_that_stands_still_plays_the_episodes_of_blocked_training_moves():
     shielded_env = fresh_env("pick", 12, max_steps=30)
     shield = SafetyShield(shielded_env, reckless_actor, ShieldConfig(candidates=0))
