@@ -136,6 +136,7 @@ def test_a_safe_policy_passes_the_shield_unchanged():
         (["evaluate", "--pipeline", "--planner", "policy+shield"], "--pipeline takes --planner policy, rrt-connect or apf"),
         (["evaluate", "--pipeline", "--planner", "policy+shield+rrt"], "--pipeline takes --planner policy, rrt-connect or apf"),
         (["evaluate", "--planner", "apf", "--fallback", "stall_steps=0"], "stall_steps=0 is out of range"),
+        (["evaluate", "--planner", "apf", "--fallback", "blocked_steps=0"], "blocked_steps=0 is out of range"),
         (["evaluate", "--planner", "apf", "--fallback", "wait=3"], "--fallback wait: unknown field; allowed: stall_steps"),
         (["evaluate", "--task", "dual", "--planner", "policy+shield+rrt"], "needs --checkpoint"),
     ],
