@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import signal
 import sys
@@ -313,9 +314,11 @@ def report(summary: dict, shielded: bool = False) -> None:
     for a policy trained with its contacts blocked)."""
     checkpoint = summary.get("checkpoint")
     state = "stopped early" if summary.get("stopped") else "done"
+    success = summary["success_rate"]  # NaN where no training episode has ended yet
+    success = "no training episode ended" if math.isnan(success) else f"last success rate {success:.1%}"
     print(
         f"training {state}: {summary['iterations']} iterations in {summary['seconds'] / 60:.1f} min, "
-        f"last success rate {summary['success_rate']:.1%}, {summary['env_steps_per_second']:,.0f} env-steps/s"
+        f"{success}, {summary['env_steps_per_second']:,.0f} env-steps/s"
     )
     best = summary.get("best")
     if best:

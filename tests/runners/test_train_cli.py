@@ -5,6 +5,7 @@ import json
 import pytest
 
 from runners.cli import main
+from runners.train import report
 
 TINY = ["--eager", "--envs-per-worker", "8", "--train", "steps_per_env=4", "--train", "hidden_dims=(16,16)",
         "--train", "validation_episodes=8"]  # fmt: skip
@@ -146,3 +147,13 @@ def test_a_policy_trained_with_blocked_contacts_is_pointed_to_the_shield(tmp_pat
     assert main(["train", "--task", "pick", "--iterations", "1", "--log-root", str(root), "--run", "bad", *TINY,
                  "--train", "block_contacts=2"]) == 2  # fmt: skip
     assert "block_contacts=2" in capsys.readouterr().err
+
+
+def test_a_run_in_which_no_training_episode_ended_says_so(tmp_path, capsys):
+    summary = {"iterations": 3, "seconds": 60.0, "success_rate": float("nan"), "env_steps_per_second": 1000.0,
+               "checkpoint": str(tmp_path / "model_3.pt"), "run_dir": str(tmp_path)}  # fmt: skip
+    report(summary)
+    out = capsys.readouterr().out
+    assert "no training episode ended" in out and "nan" not in out
+    report({**summary, "success_rate": 0.25})
+    assert "last success rate 25.0%" in capsys.readouterr().out
