@@ -169,7 +169,7 @@ def evaluate_method(
         no_path=no_path,
         collision_causes=causes.shares(episodes),
         **shield_figures(torch.cat(shielded) if shielded else None),
-        **fallback_figures(fallbacks and (torch.cat(fallbacks), torch.cat(blocked_fallbacks)), fallback_seconds),
+        **fallback_figures(*((torch.cat(fallbacks), torch.cat(blocked_fallbacks)) if fallbacks else (None, None)), fallback_seconds),
         per_episode={"success": success.tolist(), "tool_path_m": tool_path.tolist(), "joint_path_rad": joint_path.tolist()},
     )
     return summary
@@ -251,13 +251,12 @@ def first_move_latency(method, task, seed, overrides, device, policy=None, apf=N
     return 1e3 * statistics.median(times)
 
 
-def fallback_figures(flags: tuple[torch.Tensor, torch.Tensor] | None, seconds: float) -> dict:
+def fallback_figures(fell_back: torch.Tensor | None, blocked: torch.Tensor | None, seconds: float) -> dict:
     """The share of episodes that fell back on RRT-Connect, the share that did because the shield
-    kept replacing their moves, and the planning time per target, from the per-world flags of
-    both ``(episodes,)`` each and the planning seconds; nothing for a method without a fallback."""
-    if not flags:
+    kept replacing their moves, and the planning time per target, from the per-world flags
+    ``(episodes,)`` of both and the planning seconds; nothing for a method without a fallback."""
+    if fell_back is None:
         return {}
-    fell_back, blocked = flags
     return {
         "fallback_episode_rate": fell_back.double().mean().item(),
         "fallback_blocked_episode_rate": blocked.double().mean().item(),

@@ -83,7 +83,6 @@ class PlannerFallback:
         # (B,) steps taken without progress; the first call comes before any step, so it counts none
         self.since_progress = torch.full((env.num_envs,), -1, dtype=torch.int64, device=env.device)
         self.replaced = torch.zeros_like(self.since_progress)  # (B,) moves a shield replaced since the last progress
-        self._any_replaced = False  # whether a shield has replaced any move yet (saves the resets until then)
         self.plans: dict[int, PlannedPath] = {}
         self.fallbacks = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)  # (B,) worlds that planned
         self.blocked_fallbacks = torch.zeros_like(self.fallbacks)  # (B,) of those, the ones a shield kept blocking
@@ -112,13 +111,12 @@ class PlannerFallback:
         self.best.index_copy_(0, ids, torch.where(gained, distance, best))  # slow but steady progress counts too
         since_progress = torch.where(gained, 0, take(self.since_progress) + 1)
         self.since_progress.index_copy_(0, ids, since_progress)
+        replaced = torch.where(gained, 0, take(self.replaced))
+        self.replaced.index_copy_(0, ids, replaced)
         stalled = (since_progress >= self.config.stall_steps) & ~fell_back
-        if self._any_replaced:
-            replaced = torch.where(gained, 0, take(self.replaced))
-            self.replaced.index_copy_(0, ids, replaced)
-            blocked = (replaced >= self.config.blocked_steps) & ~fell_back & ~stalled
-            self.blocked_fallbacks[ids] |= blocked
-            stalled |= blocked
+        blocked = (replaced >= self.config.blocked_steps) & ~fell_back & ~stalled
+        self.blocked_fallbacks[ids] |= blocked
+        stalled |= blocked
         for world in ids[stalled].tolist():
             self._plan(world)
         # The plan for the worlds that fell back, the policy for the others
@@ -139,7 +137,6 @@ class PlannerFallback:
     def replaced_moves(self, env_ids: torch.Tensor) -> None:
         """Told by a shield that it replaced this step's moves of the worlds ``env_ids`` ``(j,)``."""
         self.replaced[env_ids] += 1
-        self._any_replaced = True
 
     def checked_moves(self, env_ids: torch.Tensor) -> torch.Tensor:
         """Whether the moves of the worlds ``env_ids`` ``(m,)`` at this step follow a path checked with

@@ -90,10 +90,11 @@ class SafetyShield:
                 contact = world.contact_if_moved(action[tested].unsqueeze(1), ids[tested]).any(dim=-1).squeeze(1)  # (t,)
                 blocked = tested[contact]  # (j,)
                 if blocked.numel() > 0:
-                    action[blocked] = self.safe_alternatives(action[blocked], ids[blocked])
-                    self.interventions[ids[blocked]] += 1
+                    blocked_worlds = ids[blocked]  # (j,)
+                    action[blocked] = self.safe_alternatives(action[blocked], blocked_worlds)
+                    self.interventions[blocked_worlds] += 1
                     if replaced_moves is not None:
-                        replaced_moves(ids[blocked])
+                        replaced_moves(blocked_worlds)
         return {agent: action[:, a] for a, agent in enumerate(env.agents)}
 
     def safe_alternatives(self, action: torch.Tensor, env_ids: torch.Tensor) -> torch.Tensor:
