@@ -126,7 +126,7 @@ def evaluate_method(
     check_method(method, task, policy)
     overrides = dict(overrides or {})
     parts, joint_paths, plan_times, no_path, causes, shielded = [], [], [], 0, CollisionCauses(), []
-    fallbacks, blocked_fallbacks, fallback_seconds = [], [], 0.0
+    fallbacks, blocked_fallbacks, fallback_seconds, compile_seconds = [], [], 0.0, 0.0
     for first in range(0, episodes, BATCH):
         count = min(BATCH, episodes - first)
         env = multipick.make_vec_env(task, num_envs=count, seed=seed + first, device=device, **overrides)
@@ -144,6 +144,7 @@ def evaluate_method(
         joint_paths.append(joint.length.cpu())
         if isinstance(act, SafetyShield):
             shielded.append(act.interventions.cpu())
+            compile_seconds += act.compile_seconds
         if isinstance(act, SafetyShield) and isinstance(act.act, PlannerFallback):
             fallbacks.append(act.act.fallbacks.cpu())
             blocked_fallbacks.append(act.act.blocked_fallbacks.cpu())
@@ -168,7 +169,7 @@ def evaluate_method(
                        else first_move_latency(method, task, seed, overrides, device, policy, apf, shield, fallback)),  # fmt: skip
         no_path=no_path,
         collision_causes=causes.shares(episodes),
-        **shield_figures(torch.cat(shielded) if shielded else None),
+        **shield_figures(torch.cat(shielded) if shielded else None, compile_seconds),
         **fallback_figures(*((torch.cat(fallbacks), torch.cat(blocked_fallbacks)) if fallbacks else (None, None)), fallback_seconds),
         per_episode={"success": success.tolist(), "tool_path_m": tool_path.tolist(), "joint_path_rad": joint_path.tolist()},
     )
@@ -264,14 +265,16 @@ def fallback_figures(fell_back: torch.Tensor | None, blocked: torch.Tensor | Non
     }
 
 
-def shield_figures(interventions: torch.Tensor | None) -> dict:
+def shield_figures(interventions: torch.Tensor | None, compile_seconds: float = 0.0) -> dict:
     """The safety shield's moves replaced per episode and the share of episodes with any, from its
-    per-world counts ``(episodes,)``; nothing for a method without a shield."""
+    per-world counts ``(episodes,)``, and the wall time of compiling its contact test (before the
+    first step, outside the decision time); nothing for a method without a shield."""
     if interventions is None:
         return {}
     return {
         "shielded_steps_per_episode": interventions.double().mean().item(),
         "shielded_episode_rate": (interventions > 0).double().mean().item(),
+        "shield_compile_seconds": compile_seconds,
     }
 
 
@@ -307,8 +310,10 @@ def format_comparison(results: list[dict], common: dict) -> str:
     lines.append("  (paths: means over each method's successful episodes)")
     for r in results:
         if "shielded_steps_per_episode" in r:
+            compiled = (f"; its contact test compiled in {r['shield_compile_seconds']:.1f} s before the first step, "
+                        "outside the decision time" if r.get("shield_compile_seconds") else "")  # fmt: skip
             lines.append(f"  {r['method']}: {r['shielded_steps_per_episode']:.2f} moves replaced per episode, "
-                         f"in {r['shielded_episode_rate']:.1%} of the episodes")  # fmt: skip
+                         f"in {r['shielded_episode_rate']:.1%} of the episodes{compiled}")  # fmt: skip
         if "fallback_episode_rate" in r:
             lines.append(f"  {r['method']}: RRT-Connect took over {r['fallback_episode_rate']:.1%} of the episodes "
                          f"({r['fallback_blocked_episode_rate']:.1%} as the shield kept blocking the policy, the others stalled; "

@@ -33,6 +33,11 @@ from runners.play import parse_overrides
 RECORDED_EPISODES = 20
 
 
+def field_names(config: type) -> str:
+    """The fields of a settings dataclass, as ``--rrt``, ``--apf``, ``--shield`` and ``--fallback`` take them."""
+    return ", ".join(field.name for field in dataclasses.fields(config))
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The command's options."""
     parser.add_argument(
@@ -45,21 +50,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default=None, help="task of the planners without a checkpoint (default: pick)")
     parser.add_argument(
         "--rrt", action="append", default=[], metavar="FIELD=VALUE",
-        help="an RRT-Connect setting, e.g. --rrt step_deg=5 (fields: step_deg, max_samples, shortcut_rounds, goal_samples)",
+        help=f"an RRT-Connect setting, e.g. --rrt step_deg=5 (fields: {field_names(RRTConnectConfig)})",
     )  # fmt: skip
     parser.add_argument(
         "--apf", action="append", default=[], metavar="FIELD=VALUE",
-        help="a potential-field setting, e.g. --apf repulsion=1e-5 (fields: attraction, switch_distance, repulsion, "
-        "influence, min_gap, gain, avoid_flexible)",
+        help=f"a potential-field setting, e.g. --apf repulsion=1e-5 (fields: {field_names(PotentialFieldConfig)})",
     )  # fmt: skip
     parser.add_argument(
         "--shield", action="append", default=[], metavar="FIELD=VALUE",
-        help="a safety-shield setting of --planner policy+shield, e.g. --shield candidates=128 (fields: candidates, spread, seed)",
-    )
+        help=f"a safety-shield setting of --planner policy+shield, e.g. --shield compiled=true (fields: {field_names(ShieldConfig)})",
+    )  # fmt: skip
     parser.add_argument(
         "--fallback", action="append", default=[], metavar="FIELD=VALUE",
         help="when --planner policy+shield+rrt hands a stalled episode to RRT-Connect, e.g. --fallback stall_steps=20 "
-        "(fields: stall_steps, min_progress)",
+        f"(fields: {field_names(FallbackConfig)})",
     )  # fmt: skip
     parser.add_argument(
         "--pipeline", action="store_true",

@@ -3,7 +3,9 @@
 A learned policy that does not collide can still fail by settling short of its target (a local
 minimum: it keeps still, or circles, until the episode runs out). :class:`PlannerFallback` watches
 the tool's distance to its target in every world; once a world has gone ``stall_steps`` steps
-without coming ``min_progress`` closer than it was at its last progress, or a
+without coming ``min_progress`` closer than it was at its last progress (``late_stall_steps``
+once its episode has run ``late_steps`` steps: twice the policy's usual episode, where the few
+worlds left creep or circle, and each step of theirs costs a whole batch step), or a
 :class:`~multipick.planners.shield.SafetyShield` around it has replaced ``blocked_steps`` of its
 moves since then (the policy keeps pushing into something), it plans an RRT-Connect path from
 where the arm stands to the target and follows it to the end of the episode, one straight move
@@ -43,12 +45,19 @@ class FallbackConfig:
     """Distance (m) the tool must gain on its best so far for a step to count as progress."""
     blocked_steps: int = 5
     """Moves replaced by a safety shield since the last progress, after which the planner takes over."""
+    late_steps: int | None = 100
+    """Steps of an episode after which a world stalls after ``late_stall_steps`` steps without progress instead of ``stall_steps`` (None: never)."""
+    late_stall_steps: int = 10
+    """Steps without progress after which a world that has run ``late_steps`` steps stalls."""
 
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
         check_range("stall_steps", self.stall_steps, 1)
         check_range("min_progress", self.min_progress, 0.0)
         check_range("blocked_steps", self.blocked_steps, 1)
+        if self.late_steps is not None:
+            check_range("late_steps", self.late_steps, 0)
+        check_range("late_stall_steps", self.late_stall_steps, 1)
 
 
 class PlannerFallback:
@@ -100,38 +109,41 @@ class PlannerFallback:
 
     def __call__(self, observations: dict[str, torch.Tensor], env_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """This step's actions for the worlds ``env_ids`` ``(m,)`` (default: all): the policy's, or the plan's."""
-        env = self.env
+        env, c = self.env, self.config
         ids = torch.arange(env.num_envs, device=env.device) if env_ids is None else env_ids.to(env.device)
-        # Progress since the last call: a world that stalled, or that a shield kept blocking, plans once
-        # (index_select and index_copy_, a few microseconds cheaper than indexing, at every step)
-        take = lambda state: state.index_select(0, ids)  # noqa: E731
-        distance = self._distance(ids)
-        best, fell_back = take(self.best), take(self.fallbacks)
-        gained = distance < best - self.config.min_progress
-        self.best.index_copy_(0, ids, torch.where(gained, distance, best))  # slow but steady progress counts too
-        since_progress = torch.where(gained, 0, take(self.since_progress) + 1)
-        self.since_progress.index_copy_(0, ids, since_progress)
-        replaced = torch.where(gained, 0, take(self.replaced))
-        self.replaced.index_copy_(0, ids, replaced)
-        stalled = (since_progress >= self.config.stall_steps) & ~fell_back
-        blocked = (replaced >= self.config.blocked_steps) & ~fell_back & ~stalled
-        self.blocked_fallbacks[ids] |= blocked
-        stalled |= blocked
-        for world in ids[stalled].tolist():
-            self._plan(world)
+        # Progress since the last call, kept for every world at once (cheaper than gathering the
+        # deciding worlds' rows and scattering them back, at every step)
+        deciding = torch.zeros_like(self.fallbacks).index_fill_(0, ids, True)  # (B,)
+        distance = (env.world.tool_point[:, 0] - self.targets).norm(dim=-1)  # (B,)
+        gained = deciding & (distance < self.best - c.min_progress)  # slow but steady progress counts too
+        self.best = torch.where(gained, distance, self.best)
+        self.since_progress = torch.where(gained, 0, self.since_progress + deciding)
+        self.replaced.masked_fill_(gained, 0)
+        # A world that stalled (late in its episode, sooner), or that a shield kept blocking, plans once
+        window = c.stall_steps
+        if c.late_steps is not None:
+            window = torch.where(env.steps >= c.late_steps, c.late_stall_steps, c.stall_steps)  # (B,)
+        stalled = self.since_progress >= window
+        blocked = (self.replaced >= c.blocked_steps) & ~stalled
+        takeover = (stalled | blocked) & deciding & ~self.fallbacks
+        if bool(takeover.any()):
+            self.blocked_fallbacks |= takeover & blocked
+            for world in takeover.nonzero().squeeze(-1).tolist():
+                self._plan(world)
         # The plan for the worlds that fell back, the policy for the others
-        following = take(self.following)
+        following = self.following.index_select(0, ids)  # (m,)
+        if not bool(following.any()):
+            return {self.agent: self.act(observations, ids)[self.agent].to(env.device)}
         action = torch.zeros(ids.shape[0], env.action_dim, device=env.device)  # (m, n)
         if not bool(following.all()):
             rows = (~following).nonzero().squeeze(-1)
             chosen = self.act({agent: o.index_select(0, rows) for agent, o in observations.items()}, ids[rows])
             action.index_copy_(0, rows, chosen[self.agent].to(env.device))
-        if bool(following.any()):  # the next straight move along each path, as rrt-connect's follower moves
-            rows = following.nonzero().squeeze(-1)
-            world = ids[rows]
-            self._index[world], action[rows] = step_along(
-                env.world.q[world, 0], self._paths[world], self._index[world], self._count[world], env.world.action_step
-            )
+        rows = following.nonzero().squeeze(-1)  # the next straight move along each path, as rrt-connect's follower moves
+        world = ids[rows]
+        self._index[world], action[rows] = step_along(
+            env.world.q[world, 0], self._paths[world], self._index[world], self._count[world], env.world.action_step
+        )
         return {self.agent: action}
 
     def replaced_moves(self, env_ids: torch.Tensor) -> None:

@@ -37,6 +37,8 @@ class ShieldConfig:
     """Standard deviation of the alternatives around the policy's action (in action units, ±1 a full step)."""
     seed: int = 0
     """Seed of the alternatives."""
+    compiled: bool = False
+    """Test moves through one ``torch.compile`` kernel, for one-arm tasks (compiled before the first step, ~40 s on two CPU cores; then ~3× cheaper tests, the same contacts)."""
 
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
@@ -59,6 +61,8 @@ class SafetyShield:
 
     Attributes:
         interventions: Steps at which each world's move was replaced, ``(B,)``.
+        compile_seconds: Wall time of compiling the contact test (``compiled``; 0 when eager or
+            compiled before, by an earlier shield of the same process).
     """
 
     def __init__(self, env: VecEnv, act: Callable, config: ShieldConfig | None = None):
@@ -68,6 +72,11 @@ class SafetyShield:
         self.config.validate()
         self.generator = torch.Generator(device=env.device).manual_seed(self.config.seed)
         self.interventions = torch.zeros(env.num_envs, dtype=torch.int64, device=env.device)
+        if self.config.compiled and env.world.num_arms != 1:
+            # two arms and a carried bunch make a kernel that takes minutes to compile
+            raise ValueError(f"--shield compiled=true compiles the contact test of one arm (task pick); this task has "
+                             f"{env.world.num_arms} arms: leave compiled off")  # fmt: skip
+        self.compile_seconds = env.world.compile_contact_test() if self.config.compiled else 0.0
 
     def __call__(self, observations: dict[str, torch.Tensor], env_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """This step's actions: the policy's, or the safe alternative closest to them.
@@ -76,7 +85,7 @@ class SafetyShield:
             observations: Per agent, the observation rows of the worlds ``env_ids``, ``(m, D)``.
             env_ids: The worlds deciding now, ``(m,)`` (default: all of them, in order).
         """
-        env, world = self.env, self.env.world
+        env, world, c = self.env, self.env.world, self.config
         ids = torch.arange(env.num_envs, device=env.device) if env_ids is None else env_ids.to(env.device)
         proposed = self.act(observations, ids)
         checked_moves = getattr(self.act, "checked_moves", None)
@@ -87,7 +96,8 @@ class SafetyShield:
             if checked_moves is not None:
                 tested = (~checked_moves(ids)).nonzero().squeeze(-1)
             if tested.numel() > 0:
-                contact = world.contact_if_moved(action[tested].unsqueeze(1), ids[tested]).any(dim=-1).squeeze(1)  # (t,)
+                moves = action[tested].unsqueeze(1)  # (t, 1, A, n)
+                contact = world.contact_if_moved(moves, ids[tested], c.compiled).any(dim=-1).squeeze(1)  # (t,)
                 blocked = tested[contact]  # (j,)
                 if blocked.numel() > 0:
                     blocked_worlds = ids[blocked]  # (j,)
@@ -106,7 +116,7 @@ class SafetyShield:
         candidates = torch.cat(
             ((action.unsqueeze(1) + c.spread * noise).clamp(-1.0, 1.0), torch.zeros_like(action).unsqueeze(1)), dim=1
         )  # (m, C + 1, A, n)
-        safe = ~self.env.world.contact_if_moved(candidates, env_ids).any(dim=-1)  # (m, C + 1)
+        safe = ~self.env.world.contact_if_moved(candidates, env_ids, c.compiled).any(dim=-1)  # (m, C + 1)
         distance = (candidates - action.unsqueeze(1)).flatten(2).norm(dim=-1).masked_fill(~safe, float("inf"))
         best = distance.argmin(dim=1)  # (m,)
         chosen = candidates[torch.arange(m, device=action.device), best]

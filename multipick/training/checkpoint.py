@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import torch
 from rsl_rl.utils import resolve_class
 from tensordict import TensorDict
-
-from multipick.training.validation import deterministic_actions
 
 CHECKPOINT_PATTERN = re.compile(r"^model_(\d+)\.pt$")
 """A run's checkpoints are ``model_<iterations done>.pt``."""
@@ -104,6 +103,7 @@ class Policy:
         self.actor = actor_class(obs, rsl_cfg["obs_groups"], "actor", dims["actions"], **actor_cfg)
         self.actor.load_state_dict(payload["actor_state_dict"])
         self.actor.to(self.device).eval()
+        self.network = inference_network(self.actor)
 
     @classmethod
     def load(cls, path: str | Path, device: str | torch.device = "cpu") -> Policy:
@@ -129,5 +129,23 @@ class Policy:
         """
         if set(observations) != set(self.agents):
             raise ValueError(f"the policy was trained for agents {self.agents}, got {tuple(observations)}")
-        observations = {agent: value.to(self.device) for agent, value in observations.items()}
-        return deterministic_actions(self.actor, self.agents, observations)
+        rows = torch.cat([observations[agent].to(self.device) for agent in self.agents], dim=0)  # (A m, D)
+        return dict(zip(self.agents, self.network(rows).clamp_(-1.0, 1.0).chunk(len(self.agents), dim=0)))
+
+
+def inference_network(actor: torch.nn.Module) -> torch.nn.Module:
+    """``actor``'s deterministic copy that maps raw observation rows ``(N, D)`` to mean actions
+    ``(N, n)``, the network of the exported policy (see :mod:`multipick.training.export`).
+
+    It is frozen as TorchScript where the installed torch still scripts: the same actions as the
+    actor's own forward pass, without its TensorDict input and its per-module Python calls (on two
+    CPU cores ~0.07 instead of ~0.3 ms for one row, ~1.2 instead of ~1.9 ms for 1000 rows).
+    Elsewhere it is the eager copy.
+    """
+    network = actor.as_jit().eval()
+    try:
+        with warnings.catch_warnings():  # TorchScript warns about its own future, not about this network
+            warnings.simplefilter("ignore", DeprecationWarning)
+            return torch.jit.freeze(torch.jit.script(network))
+    except (AttributeError, RuntimeError):  # a torch without TorchScript
+        return network

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 import math
+import time
 
 import torch
 
@@ -448,7 +450,9 @@ class World:
         q = q if actions.dim() == 3 else q.unsqueeze(1)
         return torch.maximum(torch.minimum(q + actions.clamp(-1.0, 1.0) * self.action_step, self.joint_upper), self.joint_lower)
 
-    def contact_if_moved(self, actions: torch.Tensor, env_ids: torch.Tensor | None = None) -> torch.Tensor:
+    def contact_if_moved(
+        self, actions: torch.Tensor, env_ids: torch.Tensor | None = None, compiled: bool = False
+    ) -> torch.Tensor:
         """Whether each arm would be in a terminal contact after each candidate move; nothing moves.
 
         The same contact test as :meth:`move` and :meth:`contacts` (rigid obstacles, the deck, the
@@ -459,6 +463,8 @@ class World:
         Args:
             actions: Candidate actions of every arm, ``(m, C, A, n)``.
             env_ids: The ``m`` worlds tested, ``(m,)`` (default: all of them).
+            compiled: Run the full test through one ``torch.compile`` kernel for any number of moves
+                (see :meth:`compile_contact_test`) instead of eagerly.
 
         Returns:
             ``(m, C, A)`` bool.
@@ -473,15 +479,25 @@ class World:
         rows = unsure.flatten().nonzero().squeeze(-1)  # (u,) the unsure moves, as world × C + candidate
         contact = torch.zeros(unsure.numel(), self.num_arms, dtype=torch.bool, device=self.device)  # (m C, A)
         if rows.numel() > 0:
-            o, tested = self.obstacles, ids.index_select(0, rows.div(unsure.shape[1], rounding_mode="floor"))
-            take = lambda field: field.index_select(0, tested)  # noqa: E731
-            soft = self._soft(take(o.flexible), None if self.solid is None else take(self.solid))
-            geometry = self._configured(
-                q.flatten(0, 1).index_select(0, rows), take(o.centre), take(o.rotation), take(o.half_extents), soft,
-                take(self.carrying),
-            )  # fmt: skip
-            contact.index_copy_(0, rows, geometry[self._GEOMETRY.index("rigid_contact")])
+            tested = ids.index_select(0, rows.div(unsure.shape[1], rounding_mode="floor"))  # (u,)
+            moved = q.flatten(0, 1).index_select(0, rows)  # (u, A, n)
+            if compiled:
+                contact.index_copy_(0, rows, compiled_rigid_contact(self, moved, tested))
+            else:
+                contact.index_copy_(0, rows, rigid_contact(self, moved, tested))
         return contact.view(*unsure.shape, self.num_arms)
+
+    def compile_contact_test(self) -> float:
+        """Compiles the kernel of ``contact_if_moved(..., compiled=True)`` (once a process, for any
+        number of moves and any world of the same task) by testing two moves; its wall time (s).
+
+        On two CPU cores the compile takes ~45 s (less from torch's on-disk cache); a test of ~100
+        moves then costs ~0.6 instead of ~1.7 ms, with the same contacts.
+        """
+        tic = time.perf_counter()
+        ids = torch.zeros(2, dtype=torch.int64, device=self.device)
+        compiled_rigid_contact(self, self.q.index_select(0, ids), ids)
+        return time.perf_counter() - tic
 
     def move_reach(self, q_from: torch.Tensor, q_to: torch.Tensor) -> torch.Tensor:
         """Upper bound of how far any point of each arm's capsules moves from ``q_from`` to ``q_to``
@@ -697,3 +713,48 @@ class World:
             half_extents.transpose(0, 1),
         )  # (A, L, K, m)
         return gap.permute(3, 0, 1, 2), param.permute(3, 0, 1, 2)
+
+
+# ------------------------------------------------------------------ the contact test of moves
+def rigid_contact(world: World, q: torch.Tensor, env_ids: torch.Tensor) -> torch.Tensor:
+    """Whether each arm touches anything whose touch is a terminal contact (see ``World._configured``)
+    in configurations ``q`` ``(u, A, n)`` of the worlds ``env_ids`` ``(u,)`` (repeats allowed), ``(u, A)``."""
+    return _configured_contact(world, q, *_scene_rows(world, env_ids))
+
+
+def _scene_rows(world: World, env_ids: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """The obstacle boxes, soft obstacles and carried bunches of the worlds ``env_ids`` ``(u,)``, one row each."""
+    o = world.obstacles
+    take = lambda field: field.index_select(0, env_ids)  # noqa: E731
+    soft = world._soft(take(o.flexible), None if world.solid is None else take(world.solid))
+    return take(o.centre), take(o.rotation), take(o.half_extents), soft, take(world.carrying)
+
+
+def _configured_contact(world: World, q, centre, rotation, half_extents, soft, carrying) -> torch.Tensor:
+    """The terminal contacts ``(u, A)`` of ``World._configured`` for ``u`` rows of configurations and scenes."""
+    return world._configured(q, centre, rotation, half_extents, soft, carrying)[World._GEOMETRY.index("rigid_contact")]
+
+
+@functools.cache
+def _compiled_configured_contact():
+    """:func:`_configured_contact` compiled (a process compiles it once; dynamo compiles again for a
+    world whose fixed settings differ)."""
+    return torch.compile(_configured_contact)
+
+
+def compiled_rigid_contact(world: World, q: torch.Tensor, env_ids: torch.Tensor) -> torch.Tensor:
+    """:func:`rigid_contact` through one compiled kernel for any number of rows and any number of worlds.
+
+    The kernel sees only row inputs (no tensor of the whole batch, whose size would be compiled
+    in), marked dynamic in their first dimension, and always inference-mode ones (dynamo would
+    compile again for tensors made outside inference mode, as ``SafetyShield`` makes them inside).
+    A single move is tested twice: a kernel for any number of rows still specialises one row,
+    which would cost a second compile.
+    """
+    repeat = 2 if q.shape[0] == 1 else 1
+    with torch.inference_mode():
+        rows = (q.repeat(repeat, 1, 1), *_scene_rows(world, env_ids.repeat(repeat)))
+        for row in rows:
+            torch._dynamo.mark_dynamic(row, 0)  # the number of moves; everything else as compiled
+        contact = _compiled_configured_contact()(world, *rows)
+    return contact[: q.shape[0]]

@@ -46,8 +46,8 @@ def test_a_shield_does_not_test_again_the_moves_along_a_path_planned_with_the_ma
     shield = SafetyShield(env, fallback)
     tested = []
     contact_if_moved = env.world.contact_if_moved
-    env.world.contact_if_moved = lambda actions, ids: (tested.append((ids.clone(), fallback.following[ids].clone())),
-                                                        contact_if_moved(actions, ids))[1]  # fmt: skip
+    env.world.contact_if_moved = lambda actions, ids, *how: (tested.append((ids.clone(), fallback.following[ids].clone())),
+                                                              contact_if_moved(actions, ids, *how))[1]  # fmt: skip
     run_episodes(env, shield, act_on_running=True)
     ids = torch.arange(env.num_envs)
     assert fallback.following.any()
@@ -79,6 +79,20 @@ def test_the_progress_that_counts_resets_the_stall():
     assert fallback.since_progress.tolist() == [0, 2] and not fallback.plans  # two steps taken, both stalled
     fallback(obs)
     assert fallback.since_progress.tolist() == [1, 3] and list(fallback.plans) == [1]
+
+
+def test_late_in_its_episode_a_world_stalls_sooner():
+    env = fresh_env(num_envs=2)
+    env.steps.copy_(torch.tensor([5, 6]))  # world 1 has run its late steps, world 0 not quite
+    late = PlannerFallback(env, still_actor, FallbackConfig(stall_steps=50, late_steps=6, late_stall_steps=4))
+    never = PlannerFallback(env, still_actor, FallbackConfig(stall_steps=50, late_steps=None, late_stall_steps=4))
+    obs = env.observations()
+    for _ in range(4):  # the first call counts no step: three steps without progress
+        late(obs), never(obs)
+    assert not late.plans
+    late(obs), never(obs)
+    assert list(late.plans) == [1] and not late.blocked_fallbacks.any()  # four steps without progress, late
+    assert not never.plans and never.since_progress.tolist() == [4, 4]
 
 
 def pushing_actor(obs, env_ids):
@@ -116,5 +130,9 @@ def test_bad_fallback_input_is_refused():
         PlannerFallback(fresh_env(), still_actor, FallbackConfig(stall_steps=0))
     with pytest.raises(ValueError, match="blocked_steps=0 is out of range"):
         PlannerFallback(fresh_env(), still_actor, FallbackConfig(blocked_steps=0))
+    with pytest.raises(ValueError, match="late_stall_steps=0 is out of range"):
+        PlannerFallback(fresh_env(), still_actor, FallbackConfig(late_stall_steps=0))
+    with pytest.raises(ValueError, match="late_steps=-1 is out of range"):
+        PlannerFallback(fresh_env(), still_actor, FallbackConfig(late_steps=-1))
     with pytest.raises(ValueError, match="drives one arm"):
         PlannerFallback(fresh_env("dual"), still_actor)

@@ -12,6 +12,7 @@ import multipick
 from multipick.training.checkpoint import Policy
 from multipick.training.export import export_policy
 from multipick.training.run import run_training
+from multipick.training.validation import deterministic_actions
 
 
 def exported_and_expected(tiny_config, tmp_path, policy_kind: str, seed: int):
@@ -21,7 +22,11 @@ def exported_and_expected(tiny_config, tmp_path, policy_kind: str, seed: int):
     paths = export_policy(policy, tmp_path / "export")
     obs = multipick.make_vec_env("dual", num_envs=4, seed=seed).observations()
     rows = torch.cat([obs["picker"], obs["collector"]])
-    return paths, rows, torch.cat(list(policy(obs).values()))
+    actions = torch.cat(list(policy(obs).values()))
+    # The policy's inference network gives the very actions of the actor's own forward pass
+    with torch.inference_mode():
+        assert torch.equal(actions, torch.cat(list(deterministic_actions(policy.actor, policy.agents, obs).values())))
+    return paths, rows, actions
 
 
 @pytest.mark.parametrize("policy_kind", ["shared", "per-role"])
