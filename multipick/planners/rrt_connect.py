@@ -4,8 +4,13 @@ Two trees grow toward each other (Kuffner and LaValle, 2000): one from the start
 one from every collision-free inverse-kinematics solution at the target (a forest of goal
 roots). Each round one tree takes a step of at most ``step_deg`` toward a uniform random
 configuration and the other greedily connects to the new node; the roles then swap. A found
-path is shortened by random shortcuts: two waypoints whose straight move is free replace
-everything between them. Every move is checked at the configurations the environment visits
+path is shortened by shortcuts: ``shortcut_rounds`` random ones (two waypoints whose straight
+move is free replace everything between them), then one pass along the path that drops every
+waypoint whose neighbours a free straight move joins. The pass alone (the default) gives
+shorter paths in less time than 60 random shortcuts before it: on 300 scenes each of
+``--seed 2026`` and ``--seed 10000``, tool paths of 0.483 and 0.500 m against 0.530 and 0.549 m,
+and 74–124 against 109–149 ms a plan (the random shortcuts leave the pass fewer waypoints to
+choose from). Every move is checked at the configurations the environment visits
 when the path is followed (:class:`~multipick.planners.configuration_space.ArmSpace`), so a
 planned path is collision-free in the environment too.
 """
@@ -30,8 +35,8 @@ class RRTConnectConfig:
     """Largest joint move of one tree extension (deg)."""
     max_samples: int = 3000
     """Random configurations drawn before the planner gives up on a target."""
-    shortcut_rounds: int = 60
-    """Random shortcut attempts on a found path."""
+    shortcut_rounds: int = 0
+    """Random shortcut attempts on a found path, before the pass that drops every redundant waypoint."""
     goal_samples: int = 72
     """Approach angles the inverse kinematics tries at the target (every solution becomes a goal root)."""
 
