@@ -9,7 +9,7 @@ move is free replace everything between them), then one pass along the path that
 waypoint whose neighbours a free straight move joins. The pass alone (the default) gives
 shorter paths in less time than 60 random shortcuts before it: on 300 scenes each of
 ``--seed 2026`` and ``--seed 10000``, tool paths of 0.483 and 0.500 m against 0.530 and 0.549 m,
-and 74–124 against 109–149 ms a plan (the random shortcuts leave the pass fewer waypoints to
+and 81–124 against 109–149 ms per target (the random shortcuts leave the pass fewer waypoints to
 choose from). Every move is checked at the configurations the environment visits
 when the path is followed (:class:`~multipick.planners.configuration_space.ArmSpace`), so a
 planned path is collision-free in the environment too.

@@ -491,8 +491,9 @@ class World:
         """Compiles the kernel of ``contact_if_moved(..., compiled=True)`` (once a process, for any
         number of moves and any world of the same task) by testing two moves; its wall time (s).
 
-        On two CPU cores the compile takes ~45 s (less from torch's on-disk cache); a test of ~100
-        moves then costs ~0.6 instead of ~1.7 ms, with the same contacts.
+        On two CPU cores the compile takes 35–60 s (10–15 s from torch's on-disk cache); a full
+        test of 100 moves then costs ~1.1 instead of ~2.5 ms, of 1000 ~3 instead of ~9 ms, with
+        the same contacts.
         """
         tic = time.perf_counter()
         ids = torch.zeros(2, dtype=torch.int64, device=self.device)
