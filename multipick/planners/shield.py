@@ -38,7 +38,7 @@ class ShieldConfig:
     seed: int = 0
     """Seed of the alternatives."""
     compiled: bool = False
-    """Test moves through one ``torch.compile`` kernel, for one-arm tasks (compiled before the first step, ~40 s on two CPU cores; then ~3× cheaper tests, the same contacts)."""
+    """Test moves through one ``torch.compile`` kernel, for one-arm tasks (compiled before the first step, 35–60 s on two CPU cores; then 2–3× cheaper tests, the same contacts)."""
 
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
@@ -61,8 +61,8 @@ class SafetyShield:
 
     Attributes:
         interventions: Steps at which each world's move was replaced, ``(B,)``.
-        compile_seconds: Wall time of compiling the contact test (``compiled``; 0 when eager or
-            compiled before, by an earlier shield of the same process).
+        compile_seconds: Wall time of compiling the contact test (``compiled``; 0 when eager, a
+            few milliseconds when an earlier shield of the same process compiled it).
     """
 
     def __init__(self, env: VecEnv, act: Callable, config: ShieldConfig | None = None):
