@@ -88,7 +88,7 @@ class PlannerFallback:
         self.rrt = rrt
         self.agent = env.agents[0]
         self.targets = env.task.targets(env.world)[:, 0].clone()  # (B, 3) each world's target
-        self.best = self._distance(torch.arange(env.num_envs, device=env.device))  # (B,) the tool's distance at its last progress
+        self.best = self._distance()  # (B,) the tool's distance at its last progress
         # (B,) steps taken without progress; the first call comes before any step, so it counts none
         self.since_progress = torch.full((env.num_envs,), -1, dtype=torch.int64, device=env.device)
         self.replaced = torch.zeros_like(self.since_progress)  # (B,) moves a shield replaced since the last progress
@@ -102,10 +102,9 @@ class PlannerFallback:
         self._count = torch.ones(env.num_envs, dtype=torch.int64, device=env.device)
         self._index = torch.zeros_like(self._count)
 
-    def _distance(self, env_ids: torch.Tensor) -> torch.Tensor:
-        """The tool's distance to its target in the worlds ``env_ids`` ``(m,)``, ``(m,)``."""
-        tool = self.env.world.tool_point.index_select(0, env_ids)[:, 0]  # (m, 3)
-        return (tool - self.targets.index_select(0, env_ids)).norm(dim=-1)
+    def _distance(self) -> torch.Tensor:
+        """The tool's distance to its target in every world, ``(B,)``."""
+        return (self.env.world.tool_point[:, 0] - self.targets).norm(dim=-1)
 
     def __call__(self, observations: dict[str, torch.Tensor], env_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """This step's actions for the worlds ``env_ids`` ``(m,)`` (default: all): the policy's, or the plan's."""
@@ -114,7 +113,7 @@ class PlannerFallback:
         # Progress since the last call, kept for every world at once (cheaper than gathering the
         # deciding worlds' rows and scattering them back, at every step)
         deciding = torch.zeros_like(self.fallbacks).index_fill_(0, ids, True)  # (B,)
-        distance = (env.world.tool_point[:, 0] - self.targets).norm(dim=-1)  # (B,)
+        distance = self._distance()  # (B,)
         gained = deciding & (distance < self.best - c.min_progress)  # slow but steady progress counts too
         self.best = torch.where(gained, distance, self.best)
         self.since_progress = torch.where(gained, 0, self.since_progress + deciding)
