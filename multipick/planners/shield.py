@@ -38,7 +38,7 @@ class ShieldConfig:
     seed: int = 0
     """Seed of the alternatives."""
     compiled: bool = False
-    """Test moves through one ``torch.compile`` kernel, for one-arm tasks (compiled before the first step, 35–60 s on two CPU cores; then 2–3× cheaper tests, the same contacts)."""
+    """Test moves through one kernel compiled ahead of time, for one-arm tasks (before the first step: ~1 min on two CPU cores the first time, then ~8 s from the cache folder; about 3× cheaper tests, the same contacts)."""
 
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
@@ -61,8 +61,8 @@ class SafetyShield:
 
     Attributes:
         interventions: Steps at which each world's move was replaced, ``(B,)``.
-        compile_seconds: Wall time of compiling the contact test (``compiled``; 0 when eager, a
-            few milliseconds when an earlier shield of the same process compiled it).
+        compile_seconds: Wall time of compiling the contact test, or of exporting it and loading
+            the kernel compiled before from the cache folder (``compiled``; 0 when eager).
     """
 
     def __init__(self, env: VecEnv, act: Callable, config: ShieldConfig | None = None):

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import functools
 import math
-import time
 
 import torch
 
@@ -16,6 +14,7 @@ from multipick.geometry.distance import (
     segment_obb_penetration,
 )
 from multipick.robot.arm import Arm
+from multipick.world.ahead_of_time import AheadOfTimeKernel
 from multipick.world.config import SceneConfig
 from multipick.world.next_scenes import NextScenes
 from multipick.world.random import stream_keys, world_seeds
@@ -168,6 +167,7 @@ class World:
         self.bunch_gap = torch.full((B, K), FAR, device=dev)  # carried bunch–obstacle distance
         self.rigid_contact = torch.zeros(B, A, dtype=torch.bool, device=dev)  # a terminal contact
         self.clearance = torch.zeros(B, A, device=dev)  # least gap to anything a terminal contact touches
+        self.contact_kernel: AheadOfTimeKernel | None = None  # the compiled contact test of moves (compile_contact_test)
 
         self.reset_idx(torch.arange(B, device=dev))
 
@@ -463,8 +463,8 @@ class World:
         Args:
             actions: Candidate actions of every arm, ``(m, C, A, n)``.
             env_ids: The ``m`` worlds tested, ``(m,)`` (default: all of them).
-            compiled: Run the full test through one ``torch.compile`` kernel for any number of moves
-                (see :meth:`compile_contact_test`) instead of eagerly.
+            compiled: Run the full test through one kernel compiled ahead of time for any number of
+                moves (see :meth:`compile_contact_test`) instead of eagerly.
 
         Returns:
             ``(m, C, A)`` bool.
@@ -488,17 +488,22 @@ class World:
         return contact.view(*unsure.shape, self.num_arms)
 
     def compile_contact_test(self) -> float:
-        """Compiles the kernel of ``contact_if_moved(..., compiled=True)`` (once a process, for any
-        number of moves and any world of the same task) by testing two moves; its wall time (s).
+        """Compiles the kernel of ``contact_if_moved(..., compiled=True)`` ahead of time (for any
+        number of moves of this world's fixed settings), or loads it from the cache folder; its wall
+        time (s).
 
-        On two CPU cores the compile takes 35–60 s (10–15 s from torch's on-disk cache); a full
-        test of 100 moves then costs ~1.1 instead of ~2.5 ms, of 1000 ~3 instead of ~9 ms, with
-        the same contacts.
+        On two CPU cores exporting takes ~6 s and compiling about a minute; a kernel compiled before
+        (by any process, see :mod:`multipick.world.ahead_of_time`) loads at once. The full test of
+        one move then costs ~0.1 instead of ~1.4 ms eagerly, of 1000 moves ~1.8 instead of ~6.6 ms
+        (the kernel alone); through :meth:`contact_if_moved` on 1000 ``pick`` worlds, 65 candidate
+        moves of one world cost ~0.65 instead of ~1.9 ms, one move of each world ~0.8 instead of
+        ~2.3 ms, with the same contacts.
         """
-        tic = time.perf_counter()
-        ids = torch.zeros(2, dtype=torch.int64, device=self.device)
-        compiled_rigid_contact(self, self.q.index_select(0, ids), ids)
-        return time.perf_counter() - tic
+        ids = torch.arange(2, device=self.device) % self.num_worlds
+        with torch.inference_mode():
+            rows = (self.q.index_select(0, ids), *_scene_rows(self, ids))
+        self.contact_kernel = AheadOfTimeKernel(lambda *moves: _configured_contact(self, *moves), rows, "contact")
+        return self.contact_kernel.seconds
 
     def move_reach(self, q_from: torch.Tensor, q_to: torch.Tensor) -> torch.Tensor:
         """Upper bound of how far any point of each arm's capsules moves from ``q_from`` to ``q_to``
@@ -736,26 +741,15 @@ def _configured_contact(world: World, q, centre, rotation, half_extents, soft, c
     return world._configured(q, centre, rotation, half_extents, soft, carrying)[World._GEOMETRY.index("rigid_contact")]
 
 
-@functools.cache
-def _compiled_configured_contact():
-    """:func:`_configured_contact` compiled (a process compiles it once; dynamo compiles again for a
-    world whose fixed settings differ)."""
-    return torch.compile(_configured_contact)
-
-
 def compiled_rigid_contact(world: World, q: torch.Tensor, env_ids: torch.Tensor) -> torch.Tensor:
-    """:func:`rigid_contact` through one compiled kernel for any number of rows and any number of worlds.
+    """:func:`rigid_contact` through the world's ahead-of-time kernel (see :meth:`World.compile_contact_test`,
+    compiled at the first call when it was not), for any number of rows.
 
-    The kernel sees only row inputs (no tensor of the whole batch, whose size would be compiled
-    in), marked dynamic in their first dimension, and always inference-mode ones (dynamo would
-    compile again for tensors made outside inference mode, as ``SafetyShield`` makes them inside).
-    A single move is tested twice: a kernel for any number of rows still specialises one row,
-    which would cost a second compile.
+    The kernel sees only row inputs, no tensor of the whole batch; a single move is tested twice,
+    as the kernel takes two rows at least.
     """
+    if world.contact_kernel is None:
+        world.compile_contact_test()
     repeat = 2 if q.shape[0] == 1 else 1
-    with torch.inference_mode():
-        rows = (q.repeat(repeat, 1, 1), *_scene_rows(world, env_ids.repeat(repeat)))
-        for row in rows:
-            torch._dynamo.mark_dynamic(row, 0)  # the number of moves; everything else as compiled
-        contact = _compiled_configured_contact()(world, *rows)
-    return contact[: q.shape[0]]
+    rows = (q.repeat(repeat, 1, 1), *_scene_rows(world, env_ids.repeat(repeat)))
+    return world.contact_kernel(*rows)[: q.shape[0]]
