@@ -118,13 +118,19 @@ def evaluate_method(
         decides only for the worlds whose episode still runs), ``shielded_steps_per_episode`` and
         ``shielded_episode_rate`` (``policy+shield``: moves replaced, and the share of episodes
         with one at least),
-        ``first_move_ms`` (single-world time before the first move), ``no_path`` (RRT-Connect
+        ``first_move_ms`` (single-world time before the first move; a policy method's is
+        measured before its episodes, which then start warm), ``no_path`` (RRT-Connect
         queries that found none), ``collision_causes`` (the share of episodes ending in each kind
         of contact, see :class:`CollisionCauses`) and ``per_episode`` lists for comparisons on
         common scenes.
     """
     check_method(method, task, policy)
     overrides = dict(overrides or {})
+    # A policy method's single-world decisions come first: besides the first move, they run
+    # everything the timed episodes call for the first time (the network's first runs, which
+    # TorchScript profiles, and the compiled contact test), untimed
+    first_move = (first_move_latency(method, task, seed, overrides, device, policy, apf, shield, fallback)
+                  if method in POLICY_METHODS else None)  # fmt: skip
     parts, joint_paths, plan_times, no_path, causes, shielded = [], [], [], 0, CollisionCauses(), []
     fallbacks, blocked_fallbacks, fallback_seconds, compile_seconds = [], [], 0.0, 0.0
     for first in range(0, episodes, BATCH):
@@ -165,7 +171,7 @@ def evaluate_method(
         joint_path_rad_success=_mean(joint_path[success]),
         planning_ms_per_target=1e3 * planning / episodes,
         decision_ms_per_target=1e3 * (planning + results.decision_seconds) / episodes,
-        first_move_ms=(1e3 * statistics.median(plan_times) if plan_times
+        first_move_ms=(first_move if first_move is not None else 1e3 * statistics.median(plan_times) if plan_times
                        else first_move_latency(method, task, seed, overrides, device, policy, apf, shield, fallback)),  # fmt: skip
         no_path=no_path,
         collision_causes=causes.shares(episodes),
@@ -174,6 +180,28 @@ def evaluate_method(
         per_episode={"success": success.tolist(), "tool_path_m": tool_path.tolist(), "joint_path_rad": joint_path.tolist()},
     )
     return summary
+
+
+# The figures of evaluate_method that time decisions, which add_round collects over rounds.
+TIMED_FIGURES = ("decision_ms_per_target", "planning_ms_per_target", "fallback_planning_ms_per_target")
+
+
+def add_round(result: dict, again: dict) -> None:
+    """Adds a later round's timing of the same episodes to ``result`` (see ``evaluate --rounds``).
+
+    Each timed figure becomes the median of the rounds, with every round's value under
+    ``<figure>_rounds``.
+
+    Raises:
+        RuntimeError: when the later round played other episodes (a method that is not deterministic).
+    """
+    if again["per_episode"] != result["per_episode"]:
+        raise RuntimeError(f"a later round of {result['method']} played other episodes than the first; rounds time the same episodes")
+    for figure in TIMED_FIGURES:
+        if figure in result:
+            rounds = result.setdefault(f"{figure}_rounds", [result[figure]])
+            rounds.append(again[figure])
+            result[figure] = statistics.median(rounds)
 
 
 def check_method(method: str, task: str, policy=None) -> None:
@@ -308,6 +336,18 @@ def format_comparison(results: list[dict], common: dict) -> str:
             f"{r['decision_ms_per_target']:>18.3f}{r['first_move_ms']:>15.3f}"
         )
     lines.append("  (paths: means over each method's successful episodes)")
+    rounds = len(first.get("decision_ms_per_target_rounds", [None]))
+    if rounds > 1:
+        lines.append(f"  (decision times: the median of {rounds} rounds on the same episodes; per round, in ms per target: "
+                     + "; ".join(f"{r['method']} " + ", ".join(f"{v:.3f}" for v in r["decision_ms_per_target_rounds"]) for r in results)
+                     + ")")  # fmt: skip
+    reference = next((r for r in results if r["method"] == "rrt-connect"), None)
+    for r in results:
+        if reference is not None and r is not reference and r["decision_ms_per_target"] > 0:
+            by_round = zip(reference.get("decision_ms_per_target_rounds", []), r.get("decision_ms_per_target_rounds", []))
+            ratios = ", ".join(f"{slow / fast:.0f}×" for slow, fast in by_round)
+            lines.append(f"  {r['method']} decides {reference['decision_ms_per_target'] / r['decision_ms_per_target']:.0f}× "
+                         f"faster per target than rrt-connect" + (f" (by round: {ratios})" if ratios else ""))  # fmt: skip
     for r in results:
         if "shielded_steps_per_episode" in r:
             compiled = (f"; its contact test compiled in {r['shield_compile_seconds']:.1f} s before the first step, "

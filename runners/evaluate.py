@@ -22,6 +22,7 @@ from multipick.training.validation import VALIDATION_SEED_BASE
 from runners.comparison import (
     METHODS,
     POLICY_METHODS,
+    add_round,
     common_paths,
     evaluate_method,
     format_comparison,
@@ -69,6 +70,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--pipeline", action="store_true",
         help="the paper's pipeline on scenes with flexible obstacles: rigid avoidance, else flexible, else shift the platform",
     )  # fmt: skip
+    parser.add_argument(
+        "--rounds", type=int, default=1, metavar="R",
+        help="time a comparison's methods R times in turn on the same scenes, the order reversed every other round, and "
+        "report each one's median decision time (the machine's speed drifts between one run and the next; default: 1)",
+    )  # fmt: skip
     parser.add_argument("--episodes", type=int, default=1000, help="scenes to evaluate on (default: 1000)")
     parser.add_argument("--seed", type=int, default=7, help="seed of the scenes (default: 7)")
     parser.add_argument(
@@ -109,6 +115,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--record records one evaluation; it does not combine with --curve")
     if args.record_episodes < 1:
         raise ValueError(f"--record-episodes={args.record_episodes} must be >= 1")
+    if args.rounds < 1:
+        raise ValueError(f"--rounds={args.rounds} must be >= 1")
+    if args.rounds > 1 and (args.curve or args.pipeline):
+        raise ValueError("--rounds times the methods of one comparison; it does not combine with --curve or --pipeline")
     methods = parse_methods(args.planner)
     if args.report is not None and args.curve:
         raise ValueError("--report describes one evaluation; it does not combine with --curve")
@@ -121,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--pipeline takes --planner policy, rrt-connect or apf (the shield has no rigid and flexible modes)")
         result = pipeline(methods[0], args)
         print(format_pipeline(result))
-    elif methods != ["policy"] or args.report is not None:
+    elif methods != ["policy"] or args.report is not None or args.rounds > 1:
         if args.curve or (args.record and len(methods) > 1):
             raise ValueError("--curve and --record take one method; several --planner methods make a comparison table")
         result = compare(methods, args)
@@ -257,6 +267,13 @@ def compare(methods: list[str], args: argparse.Namespace) -> dict:
     finally:
         if recording is not None:
             recording.close()
+    for round_index in range(1, args.rounds):  # the same episodes again, timed only
+        order = range(len(methods)) if round_index % 2 == 0 else reversed(range(len(methods)))
+        for i in order:
+            again = evaluate_method(
+                methods[i], task, args.episodes, args.seed, overrides, args.device, policy, None, rrt, apf, shield, fallback
+            )
+            add_round(results[i], again)
     for result in results:
         if result["method"] in POLICY_METHODS:
             result.update(checkpoint=str(policy.path), iterations=policy.iterations)

@@ -157,13 +157,18 @@ def test_methods_share_the_scenes_and_report_paths_and_times():
 
 def test_evaluate_compares_planners(capsys, tmp_path):
     out = tmp_path / "compare.json"
-    assert main(["evaluate", "--planner", "rrt-connect,apf", "--episodes", "3", "--seed", "5", "--json", str(out)]) == 0
+    argv = ["evaluate", "--planner", "rrt-connect,apf", "--episodes", "3", "--seed", "5", "--rounds", "3", "--json", str(out)]
+    assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "rrt-connect" in printed and "apf" in printed and "every method solved" in printed
+    assert "the median of 3 rounds" in printed and "apf decides" in printed and "by round:" in printed
     import json
 
     result = json.loads(out.read_text())
     assert [m["method"] for m in result["methods"]] == ["rrt-connect", "apf"]
+    for method in result["methods"]:
+        rounds = method["decision_ms_per_target_rounds"]
+        assert len(rounds) == 3 and method["decision_ms_per_target"] == sorted(rounds)[1]
 
 
 @pytest.mark.parametrize(
@@ -177,6 +182,8 @@ def test_evaluate_compares_planners(capsys, tmp_path):
         (["evaluate", "--planner", "rrt-connect", "--rrt", "steps=3"], "--rrt steps: unknown field; allowed: step_deg"),
         (["evaluate", "--planner", "apf", "--apf", "gain=0"], "gain=0 is out of range"),
         (["evaluate", "--pipeline", "--planner", "rrt-connect,apf"], "--pipeline takes one --planner method"),
+        (["evaluate", "--planner", "apf", "--rounds", "0"], "--rounds=0 must be >= 1"),
+        (["evaluate", "--pipeline", "--planner", "apf", "--rounds", "2"], "does not combine with --curve or --pipeline"),
         (["evaluate", "--pipeline", "--planner", "apf", "--task", "collect"], "allowed tasks: pick"),
     ],
 )

@@ -40,7 +40,8 @@ def test_evaluate_prints_a_table_and_writes_json(trained_run, tmp_path, capsys):
 def test_evaluate_compares_the_policy_alone_and_behind_the_shield(trained_run, tmp_path, capsys):
     out_file = tmp_path / "compare.json"
     argv = ["evaluate", "--checkpoint", str(trained_run), "--planner", "policy,policy+shield,policy+shield+rrt",
-            "--episodes", "6", "--shield", "candidates=8", "--fallback", "stall_steps=10", "--json", str(out_file)]  # fmt: skip
+            "--episodes", "6", "--shield", "candidates=8", "--fallback", "stall_steps=10", "--rounds", "2",
+            "--json", str(out_file)]  # fmt: skip
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "moves replaced per episode" in out and "RRT-Connect took over" in out
@@ -48,6 +49,7 @@ def test_evaluate_compares_the_policy_alone_and_behind_the_shield(trained_run, t
     assert (alone["method"], shielded["method"], fallback["method"]) == ("policy", "policy+shield", "policy+shield+rrt")
     assert fallback["collision_rate"] == 0.0 and fallback["fallback_episode_rate"] > 0  # a 2-iteration policy stalls
     assert fallback["decision_ms_per_target"] >= fallback["fallback_planning_ms_per_target"] > 0
+    assert len(fallback["decision_ms_per_target_rounds"]) == 2  # the second round played the same episodes
     assert shielded["collision_rate"] == 0.0  # standing still is safe in pick's still scenes
     assert shielded["success_rate"] >= alone["success_rate"]  # the shield only changes moves that would collide
     assert "shielded_steps_per_episode" in shielded and "shielded_steps_per_episode" not in alone
