@@ -265,6 +265,7 @@ def first_move_latency(method, task, seed, overrides, device, policy=None, apf=N
     env = multipick.make_vec_env(task, num_envs=1, seed=seed, device=device, **overrides)
     env.autoreset = False
     if method in POLICY_METHODS:
+        policy.check_env(env)
         obs = env.observations()
         act, _ = method_actor(method, env, policy, shield=shield, fallback=fallback)
         decide = lambda: act(obs)  # noqa: E731
