@@ -118,19 +118,20 @@ def evaluate_method(
         decides only for the worlds whose episode still runs), ``shielded_steps_per_episode`` and
         ``shielded_episode_rate`` (``policy+shield``: moves replaced, and the share of episodes
         with one at least),
-        ``first_move_ms`` (single-world time before the first move; a policy method's is
-        measured before its episodes, which then start warm), ``no_path`` (RRT-Connect
+        ``first_move_ms`` (single-world time before the first move; but for RRT-Connect's,
+        measured before the episodes, which then start warm), ``no_path`` (RRT-Connect
         queries that found none), ``collision_causes`` (the share of episodes ending in each kind
         of contact, see :class:`CollisionCauses`) and ``per_episode`` lists for comparisons on
         common scenes.
     """
     check_method(method, task, policy)
     overrides = dict(overrides or {})
-    # A policy method's single-world decisions come first: besides the first move, they run
-    # everything the timed episodes call for the first time (the network's first runs, which
-    # TorchScript profiles, and the compiled contact test), untimed
-    first_move = (first_move_latency(method, task, seed, overrides, device, policy, apf, shield, fallback)
-                  if method in POLICY_METHODS else None)  # fmt: skip
+    # A method that decides step by step takes its single-world steps first: besides the first
+    # move, they run everything the timed episodes call for the first time (a network's first runs,
+    # which TorchScript profiles, the compiled contact test), untimed. RRT-Connect's first move is
+    # its median plan.
+    first_move = (None if method == "rrt-connect"
+                  else first_move_latency(method, task, seed, overrides, device, policy, apf, shield, fallback))  # fmt: skip
     parts, joint_paths, plan_times, no_path, causes, shielded = [], [], [], 0, CollisionCauses(), []
     fallbacks, blocked_fallbacks, fallback_seconds, compile_seconds = [], [], 0.0, 0.0
     for first in range(0, episodes, BATCH):
@@ -171,8 +172,7 @@ def evaluate_method(
         joint_path_rad_success=_mean(joint_path[success]),
         planning_ms_per_target=1e3 * planning / episodes,
         decision_ms_per_target=1e3 * (planning + results.decision_seconds) / episodes,
-        first_move_ms=(first_move if first_move is not None else 1e3 * statistics.median(plan_times) if plan_times
-                       else first_move_latency(method, task, seed, overrides, device, policy, apf, shield, fallback)),  # fmt: skip
+        first_move_ms=first_move if first_move is not None else 1e3 * statistics.median(plan_times),
         no_path=no_path,
         collision_causes=causes.shares(episodes),
         **shield_figures(torch.cat(shielded) if shielded else None, compile_seconds),

@@ -481,10 +481,8 @@ class World:
         if rows.numel() > 0:
             tested = ids.index_select(0, rows.div(unsure.shape[1], rounding_mode="floor"))  # (u,)
             moved = q.flatten(0, 1).index_select(0, rows)  # (u, A, n)
-            if compiled:
-                contact.index_copy_(0, rows, compiled_rigid_contact(self, moved, tested))
-            else:
-                contact.index_copy_(0, rows, rigid_contact(self, moved, tested))
+            test = compiled_rigid_contact if compiled else rigid_contact
+            contact.index_copy_(0, rows, test(self, moved, tested))
         return contact.view(*unsure.shape, self.num_arms)
 
     def compile_contact_test(self) -> float:
