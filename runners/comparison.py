@@ -6,8 +6,8 @@ success definition: the environment decides every outcome. RRT-Connect plans eac
 before the episode (its planning time is its decision time) and a :class:`PathFollower` plays it;
 the potential field and the policy choose every step. ``policy+shield`` is the policy behind a
 :class:`SafetyShield`: a move that would touch something is replaced by the closest safe one.
-``policy+shield+rrt`` adds a :class:`PlannerFallback` behind the shield: a world whose policy
-stops getting closer to its target follows an RRT-Connect path from there.
+``policy+shield+rrt`` adds a :class:`PlannerFallback` behind the shield: an arm whose policy
+stops getting closer to its target follows an RRT-Connect path from there (in any task).
 """
 
 from __future__ import annotations
@@ -31,9 +31,9 @@ from multipick.planners.shield import SafetyShield, ShieldConfig
 METHODS = ("policy", "policy+shield", "policy+shield+rrt", "rrt-connect", "apf")
 """What ``multipick evaluate --planner`` runs."""
 POLICY_METHODS = ("policy", "policy+shield", "policy+shield+rrt")
-"""Methods that drive a trained policy (they need a checkpoint; the first two solve any task)."""
+"""Methods that drive a trained policy (they need a checkpoint and solve any task)."""
 FALLBACK_METHODS = ("policy+shield+rrt",)
-"""Policy methods that fall back on RRT-Connect where the policy stalls (one arm, one target: :data:`PLANNER_TASKS`)."""
+"""Policy methods that fall back on RRT-Connect where the policy stalls (an arm at a time, to its current target)."""
 PLANNER_TASKS = ("pick",)
 """Tasks the planners solve: one arm to one target."""
 # Worlds stepped at once; more episodes run in several batches.
@@ -133,7 +133,7 @@ def evaluate_method(
     first_move = (None if method == "rrt-connect"
                   else first_move_latency(method, task, seed, overrides, device, policy, apf, shield, fallback))  # fmt: skip
     parts, joint_paths, plan_times, no_path, causes, shielded = [], [], [], 0, CollisionCauses(), []
-    fallbacks, blocked_fallbacks, fallback_seconds, compile_seconds = [], [], 0.0, 0.0
+    fallbacks, blocked_fallbacks, fallback_seconds, fallback_plans, compile_seconds = [], [], 0.0, 0, 0.0
     for first in range(0, episodes, BATCH):
         count = min(BATCH, episodes - first)
         env = multipick.make_vec_env(task, num_envs=count, seed=seed + first, device=device, **overrides)
@@ -156,6 +156,7 @@ def evaluate_method(
             fallbacks.append(act.act.fallbacks.cpu())
             blocked_fallbacks.append(act.act.blocked_fallbacks.cpu())
             fallback_seconds += act.act.planning_seconds
+            fallback_plans += len(act.act.plans)
     results = EpisodeResults.concatenate(parts)
     agents = tuple(results.stats)
     summary = results.summary(agents)
@@ -176,7 +177,8 @@ def evaluate_method(
         no_path=no_path,
         collision_causes=causes.shares(episodes),
         **shield_figures(torch.cat(shielded) if shielded else None, compile_seconds),
-        **fallback_figures(*((torch.cat(fallbacks), torch.cat(blocked_fallbacks)) if fallbacks else (None, None)), fallback_seconds),
+        **fallback_figures(*((torch.cat(fallbacks), torch.cat(blocked_fallbacks)) if fallbacks else (None, None)),
+                           fallback_seconds, fallback_plans),  # fmt: skip
         per_episode={"success": success.tolist(), "tool_path_m": tool_path.tolist(), "joint_path_rad": joint_path.tolist()},
     )
     return summary
@@ -208,7 +210,7 @@ def check_method(method: str, task: str, policy=None) -> None:
     """Raises a one-line ``ValueError`` unless ``method`` can drive ``task`` (the policy needs a checkpoint)."""
     if method not in METHODS:
         raise ValueError(f"--planner {method!r} is not a method; allowed: {', '.join(METHODS)}")
-    if (method not in POLICY_METHODS or method in FALLBACK_METHODS) and task not in PLANNER_TASKS:
+    if method not in POLICY_METHODS and task not in PLANNER_TASKS:
         raise ValueError(f"--planner {method} plans for one arm and one target; allowed tasks: {', '.join(PLANNER_TASKS)}")
     if method in POLICY_METHODS and policy is None:
         raise ValueError(f"--planner {method} needs --checkpoint PATH")
@@ -281,16 +283,19 @@ def first_move_latency(method, task, seed, overrides, device, policy=None, apf=N
     return 1e3 * statistics.median(times)
 
 
-def fallback_figures(fell_back: torch.Tensor | None, blocked: torch.Tensor | None, seconds: float) -> dict:
+def fallback_figures(fell_back: torch.Tensor | None, blocked: torch.Tensor | None, seconds: float, plans: int = 0) -> dict:
     """The share of episodes that fell back on RRT-Connect, the share that did because the shield
-    kept replacing their moves, and the planning time per target, from the per-world flags
-    ``(episodes,)`` of both and the planning seconds; nothing for a method without a fallback."""
+    kept replacing their moves, the plans per episode and the planning time per target, from the
+    per-world flags ``(episodes,)`` of both, the planning seconds and the number of plans; nothing
+    for a method without a fallback."""
     if fell_back is None:
         return {}
+    episodes = max(1, fell_back.numel())
     return {
         "fallback_episode_rate": fell_back.double().mean().item(),
         "fallback_blocked_episode_rate": blocked.double().mean().item(),
-        "fallback_planning_ms_per_target": 1e3 * seconds / max(1, fell_back.numel()),
+        "fallback_plans_per_episode": plans / episodes,
+        "fallback_planning_ms_per_target": 1e3 * seconds / episodes,
     }
 
 
@@ -356,8 +361,9 @@ def format_comparison(results: list[dict], common: dict) -> str:
             lines.append(f"  {r['method']}: {r['shielded_steps_per_episode']:.2f} moves replaced per episode, "
                          f"in {r['shielded_episode_rate']:.1%} of the episodes{compiled}")  # fmt: skip
         if "fallback_episode_rate" in r:
-            lines.append(f"  {r['method']}: RRT-Connect took over {r['fallback_episode_rate']:.1%} of the episodes "
+            lines.append(f"  {r['method']}: RRT-Connect took over in {r['fallback_episode_rate']:.1%} of the episodes "
                          f"({r['fallback_blocked_episode_rate']:.1%} as the shield kept blocking the policy, the others stalled; "
+                         f"{r['fallback_plans_per_episode']:.2f} plans per episode, "
                          f"planning {r['fallback_planning_ms_per_target']:.3f} ms per target, inside the decision time)")  # fmt: skip
     if len(results) > 1:
         lines.append(f"  on the {common['episodes']} scenes every method solved:")

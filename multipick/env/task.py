@@ -109,6 +109,17 @@ class Task:
             columns.append(target)
         return torch.stack(columns, dim=1)
 
+    def meeting_points(self, world: World) -> tuple[torch.Tensor, torch.Tensor]:
+        """Where the arms must stand at the same time for the next cut: the picker at the next stem
+        and the collector at that bunch's hold point, ``(B, A, 3)``, and whether a cut is still to
+        come, ``(B,)`` bool (a planner picks poses at one that leave the other arm room at its own).
+        """
+        next_bunch = self.bunches_cut.clamp_max(world.num_bunches - 1)
+        points = [
+            (world.stem_point if role == "picker" else world.hold_point)[self._rows, next_bunch] for role in self.roles
+        ]
+        return torch.stack(points, dim=1), self.bunches_cut < world.num_bunches
+
     def phase(self, world: World, targets: torch.Tensor | None = None) -> torch.Tensor:
         """Each agent's phase index (see ``observations.PHASES``), ``(B, A)``.
 

@@ -124,15 +124,22 @@ class RRTConnect:
     def plan_to_point(self, start: torch.Tensor, point: torch.Tensor) -> PlannedPath:
         """A path from ``start`` ``(n,)`` to any configuration that puts the tool point at ``point`` ``(3,)``."""
         tic = time.perf_counter()
-        candidates, valid = self.space.arm.inverse_candidates(point, self.config.goal_samples)  # (M, n), (M,)
-        goals = candidates[valid]
-        if goals.shape[0]:
-            goals = goals[self.space.free(goals)]
-        if goals.shape[0] == 0:
-            return PlannedPath(None, time.perf_counter() - tic, 0, 1, "no collision-free pose at the target")
-        result = self.plan(start, goals)
+        result = self.plan_to_poses(start, self.goal_poses(point))
         result.seconds = time.perf_counter() - tic
         return result
+
+    def goal_poses(self, point: torch.Tensor) -> torch.Tensor:
+        """The free configurations ``(M, n)`` among ``goal_samples`` inverse-kinematics poses that put
+        the tool point at ``point`` ``(3,)`` (M may be 0)."""
+        candidates, valid = self.space.arm.inverse_candidates(point, self.config.goal_samples)  # (M, n), (M,)
+        goals = candidates[valid]
+        return goals[self.space.free(goals)] if goals.shape[0] else goals
+
+    def plan_to_poses(self, start: torch.Tensor, goals: torch.Tensor) -> PlannedPath:
+        """:meth:`plan`, or no path when there is no goal pose ``goals`` ``(M, n)`` (M = 0)."""
+        if goals.shape[0] == 0:
+            return PlannedPath(None, 0.0, 0, 1, "no collision-free pose at the target")
+        return self.plan(start, goals)
 
     def plan(self, start: torch.Tensor, goals: torch.Tensor) -> PlannedPath:
         """A path from ``start`` ``(n,)`` to one of the goal configurations ``(M, n)``, shortcut."""

@@ -41,6 +41,31 @@ def test_clearance_agrees_with_the_environments_contacts():
     assert 0 < touching < 12 * 64  # both kinds of configuration were checked
 
 
+@pytest.mark.parametrize("carrying", [False, True])
+def test_each_arm_s_clearance_in_dual_agrees_with_the_environments_contacts(carrying):
+    env = multipick.make_vec_env("dual", num_envs=6, seed=3)
+    world = env.world
+    world.carrying.fill_(carrying)
+    generator = torch.Generator().manual_seed(1)
+    agree = touching = 0
+    for i in range(world.num_worlds):
+        for arm in range(world.num_arms):
+            ids = torch.tensor([i])
+            world.place_arms(ids, world.episode_start_q[ids])  # the other arm (and its bunch) where it starts
+            space = ArmSpace(world, i, arm, margin=0.0)
+            q = space.sample(generator, 24)  # (24, n)
+            gap = space.clearance(q)
+            for k in range(24):
+                both = world.episode_start_q[ids].clone()
+                both[0, arm] = q[k]
+                world.place_arms(ids, both)
+                collided = bool(world.rigid_contact[i, arm]) or bool(world.rigid_contact[i, 1 - arm])  # either side of a touch
+                agree += collided == bool(gap[k] < 0)
+                touching += collided
+    assert agree == 6 * 2 * 24
+    assert 0 < touching < 6 * 2 * 24
+
+
 def test_segment_points_are_the_configurations_a_follower_visits():
     env = pick_env(1, num_obstacles=0, min_obstacles=0)
     space = ArmSpace(env.world, 0, 0)
