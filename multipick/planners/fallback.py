@@ -118,11 +118,12 @@ class PlannerFallback:
         """Every arm's tool distance to its target, ``(B, A)``."""
         return (self.env.world.tool_point - self.targets).norm(dim=-1)
 
-    def _working(self) -> torch.Tensor:
+    def _working(self) -> torch.Tensor | None:
         """The arms that work towards their target, ``(B, A)``: reaching or carrying, not holding still
-        at it for the other arm nor done (in a one-arm task, every arm: reaching the target ends its episode)."""
+        at it for the other arm nor done; None in a one-arm task, where every arm does (reaching the
+        target ends its episode)."""
         if self.env.world.num_arms == 1:
-            return torch.ones_like(self.planned)
+            return None
         phase = self.env.task.phase(self.env.world, self.env.targets)
         return (phase == PHASES.index("reach")) | (phase == PHASES.index("carry"))
 
@@ -145,21 +146,26 @@ class PlannerFallback:
         # towards its target counts from where it stands
         deciding = torch.zeros_like(self.fallbacks).index_fill_(0, ids, True)[:, None]  # (B, 1)
         distance = self._distance()  # (B, A)
-        working = self._working()
-        gained = deciding & ((distance < self.best - c.min_progress) | ~working)  # slow but steady progress counts too
+        working = self._working()  # (B, A), or None: every arm
+        gained = distance < self.best - c.min_progress  # slow but steady progress counts too
+        gained = deciding & (gained if working is None else gained | ~working)
         self.best = torch.where(gained, distance, self.best)
         self.since_progress = torch.where(gained, 0, self.since_progress + deciding)
         self.replaced.masked_fill_(gained, 0)
         # An arm on its path that has come within reach of its target holds still there until the
         # task gives it another, while the other arms move on. One pushed off its target (a
-        # shield's alternative moves every arm) goes on along its path; one whose path ended
-        # elsewhere, or whose moves a shield kept replacing, goes back to the policy
-        if bool(self.following.any()):
+        # shield's alternative moves every arm) goes on along its path, from off the path, so its
+        # moves are tested from then on; one whose path ended elsewhere, or whose moves a shield
+        # kept replacing, goes back to the policy
+        on_paths = bool(self.following.any())
+        if on_paths:
             rows = torch.arange(env.num_envs, device=env.device)[:, None]
             last = self._paths[rows, torch.arange(self._paths.shape[1], device=env.device), self._count - 1]  # (B, A, n)
             arrived = (env.world.q - last).abs().amax(dim=-1) < WAYPOINT_REACHED
             parked = self.following & (distance <= env.config.rewards.tol)
             dropped = self.following & ~parked & (arrived | (self.replaced >= c.blocked_steps))
+            pushed_off = self.parked & ~parked & deciding
+            self.checked &= ~pushed_off.any(dim=-1)
             self.parked = torch.where(deciding, parked, self.parked)
             self.following &= ~(dropped & deciding)
         # A stalled arm (late in its episode, sooner), or one that a shield kept blocking, plans once
@@ -167,22 +173,24 @@ class PlannerFallback:
         window = c.stall_steps
         if c.late_steps is not None:
             window = torch.where(env.steps >= c.late_steps, c.late_stall_steps, c.stall_steps)[:, None]  # (B, 1)
-        moving = self.following & ~self.parked  # (B, A)
         stalled = self.since_progress >= window
         blocked = (self.replaced >= c.blocked_steps) & ~stalled
-        takeover = (stalled | blocked) & working & deciding & ~self.planned & ~moving.any(dim=-1, keepdim=True)
+        takeover = (stalled | blocked) & deciding & ~self.planned
+        if working is not None:
+            takeover &= working
+        if on_paths:
+            takeover &= ~(self.following & ~self.parked).any(dim=-1, keepdim=True)
         if bool(takeover.any()):
             first = takeover & (takeover.cumsum(dim=-1) == 1)  # the first such arm of each world
             self.blocked_fallbacks |= (first & blocked).any(dim=-1)
             for world, arm in first.nonzero().tolist():
                 self._plan(world, arm)
-            moving = self.following & ~self.parked
         # An arm moving along its path takes the path's next straight move and the other arms of its
         # world stand still; an arm parked at its target stands still; the policy drives the rest
         following = self.following.index_select(0, ids)  # (m, A)
         if not bool(following.any()):
             return {agent: a.to(env.device) for agent, a in self.act(observations, ids).items()}
-        moving = moving.index_select(0, ids)  # (m, A)
+        moving = following & ~self.parked.index_select(0, ids)  # (m, A)
         action = torch.zeros(ids.shape[0], env.world.num_arms, env.action_dim, device=env.device)  # (m, A, n)
         driven = ~moving.any(dim=-1)  # (m,) worlds the policy drives
         if bool(driven.any()):

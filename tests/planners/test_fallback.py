@@ -202,3 +202,23 @@ def test_a_pose_at_the_stem_leaves_the_collector_room_at_the_hold_point():
         holds = RRTConnect(collector).goal_poses(env.world.hold_point[world, 0])
         gaps = planner.space.arm_gaps(planner.space.arm.link_segments(chosen), collector.arm.link_segments(holds), collector.radii)
         assert bool((gaps > planner.space.margin).any(dim=-1).all())  # each leaves a free pose at the hold point
+
+
+def test_an_arm_pushed_off_its_target_goes_back_along_its_path_with_its_moves_tested():
+    env = fresh_env("dual", num_envs=2, seed=11)
+    fallback = PlannerFallback(env, still_actor, FallbackConfig(stall_steps=3))
+    obs = env.observations()
+    for _ in range(60):  # the pickers stall, plan and follow their paths to the stems
+        env.step(fallback(obs))
+        obs = env.observations()
+        if fallback.parked[:, 0].all():
+            break
+    ids = torch.arange(2)
+    assert fallback.parked[:, 0].all() and fallback.checked.all()
+    pushed = env.world.q.clone()
+    pushed[1, 0, 0] += 0.1  # world 1's picker nudged off its stem (as a shield's alternative does)
+    env.world.place_arms(ids, pushed)
+    actions = fallback(obs)
+    assert fallback.parked[:, 0].tolist() == [True, False] and fallback.following[:, 0].all()
+    assert not fallback.checked_moves(ids)[1]  # off its path: world 1's moves are tested again
+    assert bool(actions["picker"][1].abs().max() > 0)  # back it goes
