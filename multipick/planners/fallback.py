@@ -10,10 +10,14 @@ step of theirs costs a whole batch step), or a :class:`~multipick.planners.shiel
 around it has replaced ``blocked_steps`` of its world's moves since then (the policy keeps pushing
 into something), it plans an RRT-Connect path from where the arm stands to the target, around the
 other arm where it stands, and follows it one straight move per segment, as the ``rrt-connect``
-method does, while the other arm stands still. At the path's end (or once the task gives the arm
-another target) the policy drives both arms again. An arm plans once per target, and one arm of a
-world at a time. Arms that keep making progress never plan, so the planner's cost falls only on
-the few episodes that need it.
+method does, while the other arm stands still. Within reach of its target it holds still there
+until the task gives it its next target, while the other arm moves on (pushed off by a shield's
+alternative, it goes back, its moves tested); then the policy drives it again, as it does an arm
+whose path ended out of reach or whose moves a shield kept replacing. At a cut's meeting points
+(the picker at a stem, the collector at the bunch's hold point) the goal pose is one that leaves
+the other arm a free pose at its own. An arm plans once per target, and one arm of a world at a
+time. Arms that keep making progress never plan, so the planner's cost falls only on the few
+episodes that need it.
 
 A path planned with RRT-Connect's margin was checked at every configuration it visits against the
 environment's collision model, the other arms and a carried bunch where they stand included (see

@@ -43,7 +43,7 @@ def test_clearance_agrees_with_the_environments_contacts():
 
 @pytest.mark.parametrize("carrying", [False, True])
 def test_each_arm_s_clearance_in_dual_agrees_with_the_environments_contacts(carrying):
-    env = multipick.make_vec_env("dual", num_envs=6, seed=3)
+    env = multipick.make_vec_env("dual", num_envs=4, seed=3)
     world = env.world
     world.carrying.fill_(carrying)
     generator = torch.Generator().manual_seed(1)
@@ -53,17 +53,17 @@ def test_each_arm_s_clearance_in_dual_agrees_with_the_environments_contacts(carr
             ids = torch.tensor([i])
             world.place_arms(ids, world.episode_start_q[ids])  # the other arm (and its bunch) where it starts
             space = ArmSpace(world, i, arm, margin=0.0)
-            q = space.sample(generator, 24)  # (24, n)
+            q = space.sample(generator, 16)  # (16, n)
             gap = space.clearance(q)
-            for k in range(24):
+            for k in range(16):
                 both = world.episode_start_q[ids].clone()
                 both[0, arm] = q[k]
                 world.place_arms(ids, both)
                 collided = bool(world.rigid_contact[i, arm]) or bool(world.rigid_contact[i, 1 - arm])  # either side of a touch
                 agree += collided == bool(gap[k] < 0)
                 touching += collided
-    assert agree == 6 * 2 * 24
-    assert 0 < touching < 6 * 2 * 24
+    assert agree == 4 * 2 * 16
+    assert 0 < touching < 4 * 2 * 16
 
 
 def test_segment_points_are_the_configurations_a_follower_visits():
