@@ -94,17 +94,13 @@ class Task:
     # ------------------------------------------------------------------ targets and phases
     def targets(self, world: World) -> torch.Tensor:
         """Each agent's current target, ``(B, A, 3)``."""
-        N = world.num_bunches
-        next_bunch = self.bunches_cut.clamp_max(N - 1)
-        left = (self.bunches_cut < N).unsqueeze(-1)  # (B, 1) a bunch is still to cut
+        meeting, left = self.meeting_points(world)  # (B, A, 3), (B,) a bunch is still to cut
         columns = []
         for a, role in enumerate(self.roles):
             home = world.home_tool[a].expand(world.num_worlds, 3)
-            if role == "picker":
-                target = torch.where(left, world.stem_point[self._rows, next_bunch], home)
-            else:
+            target = torch.where(left.unsqueeze(-1), meeting[:, a], home)
+            if role == "collector":
                 cell = world.cell_point[world.bunch_cell[self._rows, self.carried_bunch]]
-                target = torch.where(left, world.hold_point[self._rows, next_bunch], home)
                 target = torch.where(world.carrying.unsqueeze(-1), cell, target)
             columns.append(target)
         return torch.stack(columns, dim=1)
