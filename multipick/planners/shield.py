@@ -25,6 +25,7 @@ import torch
 
 from multipick.configuration import check_range
 from multipick.env.vec_env import VecEnv
+from multipick.world.safe_moves import closest_safe_moves
 
 
 @dataclass
@@ -111,13 +112,5 @@ class SafetyShield:
         """The closest move to ``action`` ``(m, A, n)`` that touches nothing, among the candidates and
         standing still; the policy's own move where every one of them touches something."""
         c = self.config
-        m = action.shape[0]
-        noise = torch.randn((m, c.candidates, *action.shape[1:]), generator=self.generator, device=action.device)
-        candidates = torch.cat(
-            ((action.unsqueeze(1) + c.spread * noise).clamp(-1.0, 1.0), torch.zeros_like(action).unsqueeze(1)), dim=1
-        )  # (m, C + 1, A, n)
-        safe = ~self.env.world.contact_if_moved(candidates, env_ids, c.compiled).any(dim=-1)  # (m, C + 1)
-        distance = (candidates - action.unsqueeze(1)).flatten(2).norm(dim=-1).masked_fill(~safe, float("inf"))
-        best = distance.argmin(dim=1)  # (m,)
-        chosen = candidates[torch.arange(m, device=action.device), best]
-        return torch.where(safe.any(dim=1)[:, None, None], chosen, action)
+        chosen, _ = closest_safe_moves(self.env.world, action, env_ids, c.candidates, c.spread, self.generator, c.compiled)
+        return chosen

@@ -106,6 +106,12 @@ class TrainConfig:
     """Start every world at a random step of its first episode (rsl-rl's ``init_at_random_ep_len``): the first episodes end early at random, so the batch's time-outs spread over the iterations instead of all coming at ``max_steps``."""
     block_contacts: float | None = None
     """Train as behind a safety shield: a move that would touch something is not made (the arms stand still), the arm pays this (≤ 0) instead of ``k_obs`` and the episode goes on; evaluate with ``--planner policy+shield``. None: a contact ends the episode."""
+    imitate_shield: float = 0.0
+    """Weight of the shield imitation (``ShieldImitation``): the mean move is tested at every rollout step and, where it would touch, the closest safe move becomes its target, fitted after each update; 0: off."""
+    imitation_candidates: int = 32
+    """Moves drawn around a touching mean move in search of the closest safe one (shield imitation)."""
+    imitation_from_success: float = 0.0
+    """Success rate on the validation scenes from which the shield imitation runs (it stays on once reached, checked at every checkpoint); 0: from the first iteration."""
     clipped_value_loss: bool = True
     """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
     mixed_precision: bool | None = None
@@ -150,6 +156,11 @@ class TrainConfig:
                     "block_contacts and forgive_contacts exclude each other: a blocked move never ends an episode "
                     "(dual blocks by default; block_contacts=None forgives instead)"
                 )
+        check_range("imitate_shield", self.imitate_shield, 0.0)
+        check_range("imitation_candidates", self.imitation_candidates, 0)
+        check_range("imitation_from_success", self.imitation_from_success, 0.0, 1.0)
+        if self.imitation_from_success and self.validation_episodes == 0:
+            raise ValueError("imitation_from_success needs validation scenes (validation_episodes > 0): it starts on their success rate")
         check_range("collision_ramp_iterations", self.collision_ramp_iterations, 0)
         check_range("collision_ramp_start", self.collision_ramp_start, 0.0, 1.0)
         check_range("record_every", self.record_every, 0)

@@ -21,6 +21,7 @@ from multipick.training.checkpoint import (
 from multipick.training.config import TrainConfig
 from multipick.training.progress import Progress
 from multipick.training.runner import MultipickRunner
+from multipick.training.shield_imitation import ShieldImitation
 from multipick.training.validation import Validation
 from multipick.training.workers import Workers
 from tasks import make_task
@@ -102,6 +103,10 @@ def run_training(
         rollout_bfloat16=config.rollout_bfloat16, collision_ramp=config.collision_ramp(),
         compile_networks=config.compile_networks, replay_schedule=replay_schedule,
         random_episode_start=config.random_episode_start,
+        imitation=None if not config.imitate_shield else ShieldImitation(
+            env, config.imitate_shield, config.imitation_candidates, seed=config.seed + workers.rank,
+            from_success=config.imitation_from_success,
+        ),
     )
     run_info["rsl_rl"]["obs_groups"] = runner.cfg["obs_groups"]
     if checkpoint is not None:

@@ -28,6 +28,7 @@ from multipick.training.models import MultipickMLPModel
 from multipick.training.noise import ActionNoiseBound
 from multipick.training.progress import Progress, StopRequest, iteration_stats
 from multipick.training.replay_schedule import ReplaySchedule
+from multipick.training.shield_imitation import ShieldImitation
 from multipick.training.storage import RowGatherStorage
 from multipick.training.validation import Validation
 from multipick.training.workers import Workers
@@ -64,6 +65,8 @@ class MultipickRunner(OnPolicyRunner):
             when that is settled before the run (``VecEnv.replay_failed_scenes``).
         random_episode_start: Start every world at a random step of its first episode (rsl-rl's
             ``init_at_random_ep_len``), so that the batch's time-outs do not all come together.
+        imitation: The shield imitation that labels the rollout's touching mean moves and fits the
+            actor to them after each update, or None.
     """
 
     def __init__(
@@ -72,7 +75,9 @@ class MultipickRunner(OnPolicyRunner):
         curriculum: ObstacleCurriculum | None = None, rollout_bfloat16: bool = False,
         collision_ramp: CollisionRamp | None = None, compile_networks: bool = False,
         replay_schedule: ReplaySchedule | None = None, random_episode_start: bool = False,
+        imitation: ShieldImitation | None = None,
     ):  # fmt: skip
+        self.imitation = imitation
         self.workers = workers
         self.random_episode_start = random_episode_start
         self.rollout_bfloat16 = rollout_bfloat16
@@ -130,6 +135,8 @@ class MultipickRunner(OnPolicyRunner):
             payload["infos"]["curriculum"] = self.curriculum.state()
         if self.replay_schedule is not None:
             payload["infos"]["replay_schedule"] = self.replay_schedule.state()
+        if self.imitation is not None:
+            payload["infos"]["shield_imitation"] = self.imitation.state()
         atomic_save(payload, path)
 
     def load_checkpoint(self, path: str | Path) -> int:
@@ -142,6 +149,8 @@ class MultipickRunner(OnPolicyRunner):
         if self.replay_schedule is not None and "replay_schedule" in payload["infos"]:
             self.replay_schedule.restore(payload["infos"]["replay_schedule"])
             self.env.replay_failed_scenes(self.replay_schedule.replays)
+        if self.imitation is not None and "shield_imitation" in payload["infos"]:
+            self.imitation.restore(payload["infos"]["shield_imitation"])
         return self.current_learning_iteration
 
     def parameters_identical(self) -> bool:
@@ -200,6 +209,8 @@ class MultipickRunner(OnPolicyRunner):
                     for _ in range(cfg["num_steps_per_env"]):
                         with self._rollout_precision():
                             actions = alg.act(obs)
+                        if self.imitation is not None:  # the mean move, tested before the step
+                            self.imitation.label(obs, alg.transition.distribution_params[0])
                         obs, rewards, dones, extras = env.step(actions.to(env.device))
                         obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
                         alg.process_env_step(obs, rewards, dones, extras)
@@ -211,6 +222,8 @@ class MultipickRunner(OnPolicyRunner):
 
                 # Update (gradients averaged over the workers inside rsl-rl's PPO)
                 losses = alg.update()
+                if self.imitation is not None:
+                    losses["imitation"] = self.imitation.fit(alg)
                 if self.noise_bound is not None:  # the checkpoint's std inside the bound it was trained under
                     self.noise_bound.apply(alg.actor.distribution, self.current_learning_iteration)
                 learn_time = time.monotonic() - tic
@@ -244,6 +257,10 @@ class MultipickRunner(OnPolicyRunner):
                           "losses": dict(losses), "learning_rate": alg.learning_rate}  # fmt: skip
                 if std_bound is not None:
                     record["max_std"] = std_bound
+                if self.imitation is not None:  # how often this iteration's mean move would have touched
+                    record["mean_move_touching"] = self.imitation.touching_share() if self.imitation.started else math.nan
+                    if self.logger.writer is not None:
+                        self.logger.writer.add_scalar("Train/mean_move_touching", record["mean_move_touching"], it)
                 if collision_share is not None:
                     record["collision_share"] = collision_share
                 if self.curriculum is not None:  # the limit new episodes had in this iteration
@@ -271,6 +288,10 @@ class MultipickRunner(OnPolicyRunner):
                     break
                 if self.current_learning_iteration % cfg["save_interval"] == 0:
                     summary["checkpoint"] = self._checkpoint()
+                    if self.imitation is not None and not self.imitation.started:  # rank 0 validates; all start together
+                        reached = self.imitation.reached(self.validations[-1]["success_rate"] if self.validations else math.nan)
+                        if self.workers.any(reached, self.device):
+                            self.imitation.start()
         summary["checkpoint"] = self._checkpoint()
         summary["iterations"] = self.current_learning_iteration
         summary["seconds"] = time.monotonic() - started

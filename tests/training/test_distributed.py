@@ -21,8 +21,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_two_gloo_workers_hold_identical_parameters_after_updates(tmp_path):
-    # Two processes as torchrun would start them; each saves the networks it ends with.
+@pytest.mark.parametrize("imitation", [False, True])
+def test_two_gloo_workers_hold_identical_parameters_after_updates(tmp_path, imitation):
+    # Two processes as torchrun would start them; each saves the networks it ends with. With shield
+    # imitation, rank 0 also labels every row of its rollout (rank 1 only its touching mean moves,
+    # likely none): the workers fit different numbers of labels and must still agree.
     script = """
 import os, sys, torch
 from multipick.training.config import TrainConfig
@@ -40,7 +43,17 @@ def train_and_keep(self, *args, **kwargs):
     return result
 
 runner.MultipickRunner.train = train_and_keep
-config = TrainConfig(task="dual", envs_per_worker=6, iterations=2, minutes=None, steps_per_env=6, hidden_dims=(16, 16),
+imitation = sys.argv[2] == "True"
+if imitation and os.environ["RANK"] == "0":
+    from multipick.training.shield_imitation import ShieldImitation
+    label = ShieldImitation.label
+
+    def label_all(self, obs, mean):
+        label(self, obs, mean)
+        self._keep(obs, torch.zeros_like(mean))
+
+    ShieldImitation.label = label_all
+config = TrainConfig(imitate_shield=1.0 if imitation else 0.0, task="dual", envs_per_worker=6, iterations=2, minutes=None, steps_per_env=6, hidden_dims=(16, 16),
                      learning_epochs=2, mini_batches=2, compile_env=False, compile_networks=False, log_root=sys.argv[1], run_name="ranks",
                      validation_episodes=8)
 run_training(config, quiet=True)
@@ -51,7 +64,7 @@ torch.save(captured, os.path.join(sys.argv[1], f"rank{os.environ['RANK']}.pt"))
     for rank in range(2):
         env = dict(os.environ, WORLD_SIZE="2", RANK=str(rank), LOCAL_RANK=str(rank), LOCAL_WORLD_SIZE="2",
                    MASTER_ADDR="127.0.0.1", MASTER_PORT=port, OMP_NUM_THREADS="1")  # fmt: skip
-        processes.append(subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], env=env))
+        processes.append(subprocess.Popen([sys.executable, "-c", script, str(tmp_path), str(imitation)], env=env))
     assert [p.wait(timeout=300) for p in processes] == [0, 0]
     rank0, rank1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in range(2))
     assert rank0["first_world_seed"] != rank1["first_world_seed"]  # each worker steps its own worlds

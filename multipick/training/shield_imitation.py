@@ -1,0 +1,171 @@
+"""Shield imitation: the policy's deterministic move is tested at every rollout step, and where it
+would touch something the closest safe move becomes a supervised target for the policy's mean.
+
+Training samples its actions, but evaluation runs the mean, and a mean that pushes into an obstacle
+is what a policy alone fails by. At each rollout step the worlds' mean moves (every arm at once)
+are tested with the world's own contact test. For an arm whose mean move would touch, the closest
+move that touches nothing becomes the target of its row: candidates that vary only the touching
+arms (drawn around their mean move, and that move shrunk to 3/4, 1/2, 1/4 and nothing) while the
+other arms make their mean move, or, where none of them is free, every arm standing still. The
+arms that touch nothing are not labelled. After PPO's update the actor takes a few gradient steps on the
+squared distance of its mean from these targets, drawn from the latest ``capacity`` labelled rows
+(as DAgger aggregates the expert's labels over the states the learner visits).
+
+With ``from_success`` the imitation waits until the policy's success rate on the validation scenes
+(deterministic actions, at a checkpoint) first reaches it, and stays on from then; the workers
+start together, and whether it has started travels in the checkpoint.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+from multipick.training.agent_rows import AgentRowsEnv
+from multipick.world.safe_moves import closest_safe_moves
+
+
+class ShieldImitation:
+    """Labels the rollout's touching mean moves with safe ones and fits the actor's mean to them.
+
+    Args:
+        env: The (world, agent)-row environment the rollout steps.
+        weight: Weight of the imitation loss (squared distance, summed over joints, mean over rows).
+        candidates: Moves drawn around a touching mean move in search of a safe one.
+        spread: Standard deviation of those candidates (action units).
+        shrink: Factors of a touching mean move tried as candidates too.
+        capacity: Labelled rows kept (the latest); a row is one agent of one world at one step.
+        batch_rows: Rows of each gradient step.
+        steps: Gradient steps after each update.
+        seed: Seed of the candidates and of the drawn batches.
+        from_success: Validation success rate from which the imitation runs (0: from the start).
+
+    Attributes:
+        started: Whether the imitation runs (labels and fits).
+        touching_share: Share of this iteration's world-steps whose mean move would touch.
+    """
+
+    def __init__(
+        self, env: AgentRowsEnv, weight: float, candidates: int = 32, spread: float = 0.3,
+        shrink: tuple[float, ...] = (0.75, 0.5, 0.25, 0.0), capacity: int = 32768,
+        batch_rows: int = 4096, steps: int = 4, seed: int = 0, from_success: float = 0.0,
+    ):  # fmt: skip
+        self.from_success = float(from_success)
+        self.started = self.from_success <= 0.0
+        self.env, self.weight = env, float(weight)
+        self.candidates, self.spread, self.shrink = candidates, spread, tuple(shrink)
+        self.capacity, self.batch_rows, self.steps = capacity, batch_rows, steps
+        self.generator = torch.Generator(device=env.device).manual_seed(seed)
+        self.observations: TensorDict | None = None  # (capacity,) rows, made at the first label
+        self.targets = torch.zeros(capacity, env.num_actions, device=env.device)  # (capacity, n)
+        self.filled, self.cursor = 0, 0
+        self._touching, self._tested = 0, 0
+        self.optimizer: torch.optim.Optimizer | None = None  # the fit's own, made at the first fit
+
+    # ------------------------------------------------------------------ labels (rollout)
+    def label(self, obs: TensorDict, mean: torch.Tensor) -> None:
+        """Tests the mean moves ``mean`` ``(B * A, n)`` of the rows ``obs`` and keeps the rows of the
+        arms whose move would touch, each with its share of the closest safe move."""
+        if not self.started:
+            return
+        env = self.env
+        world = env.env.world
+        B, A, n = env.num_worlds, env.num_agents, env.num_actions
+        action = mean.detach().float().reshape(B, A, n).clamp(-1.0, 1.0)
+        ids = torch.arange(B, device=env.device)
+        touching = world.contact_if_moved(action.unsqueeze(1), ids).squeeze(1)  # (B, A)
+        worlds = touching.any(dim=-1).nonzero().squeeze(-1)  # (j,)
+        self._tested += B
+        self._touching += worlds.numel()
+        if worlds.numel() == 0:
+            return
+        arms = touching[worlds]  # (j, A)
+        safe, found = closest_safe_moves(
+            world, action[worlds], worlds, self.candidates, self.spread, self.generator, varied=arms, shrink=self.shrink
+        )  # (j, A, n), (j,)
+        arms = arms & found[:, None]
+        rows = (worlds[:, None] * A + torch.arange(A, device=env.device))[arms]  # (r,) the touching arms' rows
+        self._keep(obs[rows], safe[arms])
+
+    def _keep(self, obs: TensorDict, targets: torch.Tensor) -> None:
+        """Writes labelled rows into the ring of the latest ``capacity``."""
+        if self.observations is None:
+            with torch.inference_mode(False):  # a buffer the update's autograd can read, as rsl-rl's storage
+                self.observations = obs[:1].expand(self.capacity).clone()
+        count = min(obs.batch_size[0], self.capacity)
+        obs, targets = obs[-count:], targets[-count:]
+        slots = (self.cursor + torch.arange(count, device=targets.device)) % self.capacity
+        self.observations[slots] = obs
+        self.targets[slots] = targets
+        self.cursor = (self.cursor + count) % self.capacity
+        self.filled = min(self.filled + count, self.capacity)
+
+    def touching_share(self) -> float:
+        """Share of the world-steps since the last call whose mean move would touch; the count restarts."""
+        share = self._touching / max(1, self._tested)
+        self._touching, self._tested = 0, 0
+        return share
+
+    def reached(self, success_rate: float) -> bool:
+        """Whether a validation success rate is high enough for the imitation to start (NaN: no validation yet)."""
+        return success_rate >= self.from_success
+
+    def start(self) -> None:
+        """Starts the imitation: from the next rollout on it labels and fits."""
+        self.started = True
+
+    def state(self) -> dict:
+        """What a checkpoint keeps."""
+        return {"started": self.started}
+
+    def restore(self, state: dict) -> None:
+        """Goes on from a checkpoint's :meth:`state`."""
+        self.started = bool(state["started"])
+
+    # ------------------------------------------------------------------ fit (after the update)
+    def fit(self, alg) -> float:
+        """A few gradient steps of the actor's mean towards the kept targets; the mean loss.
+
+        The steps have their own Adam optimiser over the actor's parameters, at PPO's current
+        learning rate, so that PPO's optimiser state is left as its update left it (a resumed run
+        starts this one afresh). Every worker takes the same number of steps, with its gradients
+        averaged over the workers as in PPO's update (a worker with no label yet contributes zero
+        gradients).
+
+        Args:
+            alg: rsl-rl's PPO (its actor, learning rate and worker set-up).
+
+        Returns:
+            The mean loss of the steps; NaN before the imitation has started (no step taken).
+        """
+        if not self.started:
+            return math.nan
+        actor = alg.actor
+        if self.optimizer is None:
+            self.optimizer = torch.optim.Adam(actor.parameters(), lr=alg.learning_rate)
+        for group in self.optimizer.param_groups:
+            group["lr"] = alg.learning_rate
+        total = 0.0
+        for _ in range(self.steps):
+            with torch.autocast(device_type=torch.device(alg.device).type, enabled=alg.use_mixed_precision, dtype=torch.bfloat16):
+                if self.filled > 0:
+                    rows = torch.randint(self.filled, (self.batch_rows,), generator=self.generator, device=self.targets.device)
+                    mean = actor(self.observations[rows])  # (rows, n) deterministic output
+                    loss = self.weight * (mean.float() - self.targets[rows]).pow(2).sum(dim=-1).mean()
+                else:
+                    loss = None
+            self.optimizer.zero_grad()
+            if loss is not None:
+                loss.backward()
+            for parameter in actor.parameters():  # the same gradients on every worker, zeros where none reached
+                if parameter.grad is None:
+                    parameter.grad = torch.zeros_like(parameter)
+            if alg.is_multi_gpu:
+                alg.reduce_parameters()
+            nn.utils.clip_grad_norm_(actor.parameters(), alg.max_grad_norm)
+            self.optimizer.step()
+            total += 0.0 if loss is None else float(loss.detach())
+        return total / self.steps
