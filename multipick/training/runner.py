@@ -223,7 +223,7 @@ class MultipickRunner(OnPolicyRunner):
                 # Update (gradients averaged over the workers inside rsl-rl's PPO)
                 losses = alg.update()
                 if self.imitation is not None:
-                    losses["imitation"] = self.imitation.fit(alg)
+                    losses["imitation"] = self.imitation.fit(alg, lambda flag: self.workers.any(flag, self.device))
                 if self.noise_bound is not None:  # the checkpoint's std inside the bound it was trained under
                     self.noise_bound.apply(alg.actor.distribution, self.current_learning_iteration)
                 learn_time = time.monotonic() - tic

@@ -8,7 +8,7 @@ move that touches nothing becomes the target of its row: candidates that vary on
 arms (drawn around their mean move, and that move shrunk to 3/4, 1/2, 1/4 and nothing) while the
 other arms make their mean move, or, where none of them is free, every arm standing still. The
 arms that touch nothing are not labelled. After PPO's update the actor takes a few gradient steps on the
-squared distance of its mean from these targets, drawn from the latest ``capacity`` labelled rows
+squared distance of its mean from these targets (with PPO's optimiser), drawn from the latest ``capacity`` labelled rows
 (as DAgger aggregates the expert's labels over the states the learner visits).
 
 With ``from_success`` the imitation waits until the policy's success rate on the validation scenes
@@ -19,6 +19,7 @@ start together, and whether it has started travels in the checkpoint.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 from tensordict import TensorDict
@@ -51,7 +52,7 @@ class ShieldImitation:
     def __init__(
         self, env: AgentRowsEnv, weight: float, candidates: int = 32, spread: float = 0.3,
         shrink: tuple[float, ...] = (0.75, 0.5, 0.25, 0.0), capacity: int = 32768,
-        batch_rows: int = 4096, steps: int = 4, seed: int = 0, from_success: float = 0.0,
+        batch_rows: int = 4096, steps: int = 1, seed: int = 0, from_success: float = 0.0,
     ):  # fmt: skip
         self.from_success = float(from_success)
         self.started = self.from_success <= 0.0
@@ -59,11 +60,11 @@ class ShieldImitation:
         self.candidates, self.spread, self.shrink = candidates, spread, tuple(shrink)
         self.capacity, self.batch_rows, self.steps = capacity, batch_rows, steps
         self.generator = torch.Generator(device=env.device).manual_seed(seed)
-        self.observations: TensorDict | None = None  # (capacity,) rows, made at the first label
+        with torch.inference_mode(False):  # a buffer the update's autograd can read, as rsl-rl's storage
+            self.observations: TensorDict = env.get_observations()[:1].expand(capacity).clone()  # (capacity,) rows
         self.targets = torch.zeros(capacity, env.num_actions, device=env.device)  # (capacity, n)
         self.filled, self.cursor = 0, 0
         self._touching, self._tested = 0, 0
-        self.optimizer: torch.optim.Optimizer | None = None  # the fit's own, made at the first fit
 
     # ------------------------------------------------------------------ labels (rollout)
     def label(self, obs: TensorDict, mean: torch.Tensor) -> None:
@@ -92,9 +93,6 @@ class ShieldImitation:
 
     def _keep(self, obs: TensorDict, targets: torch.Tensor) -> None:
         """Writes labelled rows into the ring of the latest ``capacity``."""
-        if self.observations is None:
-            with torch.inference_mode(False):  # a buffer the update's autograd can read, as rsl-rl's storage
-                self.observations = obs[:1].expand(self.capacity).clone()
         count = min(obs.batch_size[0], self.capacity)
         obs, targets = obs[-count:], targets[-count:]
         slots = (self.cursor + torch.arange(count, device=targets.device)) % self.capacity
@@ -126,28 +124,24 @@ class ShieldImitation:
         self.started = bool(state["started"])
 
     # ------------------------------------------------------------------ fit (after the update)
-    def fit(self, alg) -> float:
-        """A few gradient steps of the actor's mean towards the kept targets; the mean loss.
+    def fit(self, alg, anywhere: Callable[[bool], bool] = lambda flag: flag) -> float:
+        """Gradient steps of the actor's mean towards the kept targets; their mean loss.
 
-        The steps have their own Adam optimiser over the actor's parameters, at PPO's current
-        learning rate, so that PPO's optimiser state is left as its update left it (a resumed run
-        starts this one afresh). Every worker takes the same number of steps, with its gradients
-        averaged over the workers as in PPO's update (a worker with no label yet contributes zero
-        gradients).
+        The steps are taken by PPO's own optimiser (Adam, with the moments and the learning rate
+        its update left), so ``weight`` sets the imitation's pull against PPO's. The workers step
+        together: none steps until one of them has labels (``anywhere`` says whether any has), and
+        a worker without labels then adds zero gradients to the average, as in PPO's update.
 
         Args:
-            alg: rsl-rl's PPO (its actor, learning rate and worker set-up).
+            alg: rsl-rl's PPO (its actor, optimiser and worker set-up).
+            anywhere: ``anywhere(flag)`` is True on every worker when ``flag`` is True on any.
 
         Returns:
-            The mean loss of the steps; NaN before the imitation has started (no step taken).
+            The mean loss of the steps; NaN when none was taken (not started, or no label anywhere).
         """
-        if not self.started:
+        if not self.started or not anywhere(self.filled > 0):
             return math.nan
         actor = alg.actor
-        if self.optimizer is None:
-            self.optimizer = torch.optim.Adam(actor.parameters(), lr=alg.learning_rate)
-        for group in self.optimizer.param_groups:
-            group["lr"] = alg.learning_rate
         total = 0.0
         for _ in range(self.steps):
             with torch.autocast(device_type=torch.device(alg.device).type, enabled=alg.use_mixed_precision, dtype=torch.bfloat16):
@@ -155,17 +149,13 @@ class ShieldImitation:
                     rows = torch.randint(self.filled, (self.batch_rows,), generator=self.generator, device=self.targets.device)
                     mean = actor(self.observations[rows])  # (rows, n) deterministic output
                     loss = self.weight * (mean.float() - self.targets[rows]).pow(2).sum(dim=-1).mean()
-                else:
-                    loss = None
-            self.optimizer.zero_grad()
-            if loss is not None:
-                loss.backward()
-            for parameter in actor.parameters():  # the same gradients on every worker, zeros where none reached
-                if parameter.grad is None:
-                    parameter.grad = torch.zeros_like(parameter)
+                else:  # zero gradients of the same parameters as a worker with labels
+                    loss = actor(self.observations[:1]).float().sum() * 0.0
+            alg.optimizer.zero_grad()
+            loss.backward()
             if alg.is_multi_gpu:
                 alg.reduce_parameters()
             nn.utils.clip_grad_norm_(actor.parameters(), alg.max_grad_norm)
-            self.optimizer.step()
-            total += 0.0 if loss is None else float(loss.detach())
+            alg.optimizer.step()
+            total += float(loss.detach())
         return total / self.steps

@@ -93,7 +93,7 @@ def test_fitting_moves_the_mean_towards_the_safe_targets():
     torch.manual_seed(0)
     actor = RowActor(env.env.observation_dim, env.num_actions)
     alg = SimpleNamespace(
-        actor=actor, device="cpu", use_mixed_precision=False, learning_rate=1e-2,
+        actor=actor, device="cpu", use_mixed_precision=False, optimizer=torch.optim.Adam(actor.parameters(), lr=1e-2),
         is_multi_gpu=False, max_grad_norm=1.0,
     )  # fmt: skip
     first = imitation.fit(alg)
@@ -102,26 +102,32 @@ def test_fitting_moves_the_mean_towards_the_safe_targets():
     assert last < 0.5 * first
 
 
-def test_a_worker_without_labels_takes_zero_gradient_steps():
+def test_a_worker_without_labels_steps_with_the_others_on_zero_gradients():
     env = rows_env("pick", 4)
     imitation = ShieldImitation(env, 1.0, steps=3)
     actor = RowActor(env.env.observation_dim, env.num_actions)
     start = {k: v.clone() for k, v in actor.state_dict().items()}
     reduced = []
     alg = SimpleNamespace(
-        actor=actor, device="cpu", use_mixed_precision=False, learning_rate=1e-2,
-        is_multi_gpu=True, max_grad_norm=1.0, reduce_parameters=lambda: reduced.append(1),
+        actor=actor, device="cpu", use_mixed_precision=False, optimizer=torch.optim.Adam(actor.parameters(), lr=1e-2),
+        is_multi_gpu=True, max_grad_norm=1.0, reduce_parameters=lambda: reduced.append([p.grad.clone() for p in actor.parameters()]),
     )  # fmt: skip
-    assert imitation.fit(alg) == 0.0
-    assert len(reduced) == 3  # it still joins every gradient average of the workers
+    assert math.isnan(imitation.fit(alg, anywhere=lambda flag: False))  # no worker has labels: no step at all
+    assert not reduced
+    assert imitation.fit(alg, anywhere=lambda flag: True) == 0.0  # another worker has some
+    assert len(reduced) == 3  # it joins every gradient average, with zeros
+    assert all(not grad.any() for grads in reduced for grad in grads)
     assert all(torch.equal(start[k], v) for k, v in actor.state_dict().items())
 
 
 def test_a_run_with_shield_imitation_reports_its_loss_and_how_often_the_mean_would_touch(tiny_config):
     summary = run_training(tiny_config(iterations=2, imitate_shield=1.0), quiet=True)
+    touched = False
     for record in summary["history"]:
         assert 0.0 <= record["mean_move_touching"] <= 1.0
-        assert record["losses"]["imitation"] >= 0.0
+        touched |= record["mean_move_touching"] > 0
+        loss = record["losses"]["imitation"]
+        assert loss >= 0.0 if touched else math.isnan(loss)  # a step once there is a label, none before
     with pytest.raises(ValueError, match="imitate_shield=-1.0 is out of range"):
         run_training(tiny_config(imitate_shield=-1.0, run_name="negative"), quiet=True)
 
@@ -129,7 +135,7 @@ def test_a_run_with_shield_imitation_reports_its_loss_and_how_often_the_mean_wou
 def test_with_from_success_the_imitation_waits_for_the_training_success_rate():
     env = rows_env("pick", 12)
     imitation = ShieldImitation(env, 1.0, candidates=16, from_success=0.5)
-    alg = SimpleNamespace(actor=RowActor(env.env.observation_dim, env.num_actions), device="cpu", learning_rate=1e-2)
+    alg = SimpleNamespace(actor=RowActor(env.env.observation_dim, env.num_actions), device="cpu")
     with torch.inference_mode():
         for _ in range(10):
             obs = env.get_observations()
