@@ -7,9 +7,12 @@ are tested with the world's own contact test. For an arm whose mean move would t
 move that touches nothing becomes the target of its row: candidates that vary only the touching
 arms (drawn around their mean move, and that move shrunk to 3/4, 1/2, 1/4 and nothing) while the
 other arms make their mean move, or, where none of them is free, every arm standing still. The
-arms that touch nothing are not labelled. After PPO's update the actor takes a few gradient steps on the
-squared distance of its mean from these targets (with PPO's optimiser), drawn from the latest ``capacity`` labelled rows
-(as DAgger aggregates the expert's labels over the states the learner visits).
+arms that touch nothing are not labelled. After PPO's update, PPO's optimiser takes ``steps`` (1)
+steps on the squared distance of the mean from targets drawn from the latest ``capacity`` labelled
+rows (as DAgger aggregates the expert's labels over the states the learner visits).
+
+Measured on ``dual`` it slowed learning and traded collisions for time-outs (README, *Measured*):
+off by default.
 
 With ``from_success`` the imitation waits until the policy's success rate on the validation scenes
 (deterministic actions, at a checkpoint) first reaches it, and stays on from then; the workers
@@ -46,7 +49,7 @@ class ShieldImitation:
 
     Attributes:
         started: Whether the imitation runs (labels and fits).
-        touching_share: Share of this iteration's world-steps whose mean move would touch.
+        filled: Labelled rows kept so far (at most ``capacity``).
     """
 
     def __init__(
