@@ -44,19 +44,21 @@ def closest_safe_moves(
         The chosen moves ``(m, A, n)`` (the proposed one where every candidate touches), and whether
         each world had a safe one ``(m,)`` bool.
     """
-    m = action.shape[0]
-    noise = torch.randn((m, candidates, *action.shape[1:]), generator=generator, device=action.device)
-    varied_arms = None if varied is None else varied[:, None, :, None].to(action.dtype)  # (m, 1, A, 1)
-    if varied_arms is not None:
-        noise = noise * varied_arms
-    moves = [(action.unsqueeze(1) + spread * noise).clamp(-1.0, 1.0)]  # (m, C, A, n)
-    if shrink:
-        factor = torch.tensor(shrink, dtype=action.dtype, device=action.device)[None, :, None, None]  # (1, S, 1, 1)
-        if varied_arms is not None:
-            factor = 1.0 - (1.0 - factor) * varied_arms  # (m, S, A, 1)
-        moves.append(action.unsqueeze(1) * factor)
-    moves = torch.cat((*moves, torch.zeros_like(action).unsqueeze(1)), dim=1)  # (m, C + S + 1, A, n)
-    safe = ~world.contact_if_moved(moves, env_ids, compiled).any(dim=-1)  # (m, C + 1)
+    m, A = action.shape[:2]
+    if varied is None:
+        varied = torch.ones(m, A, dtype=torch.bool, device=action.device)
+    varied_arms = varied[:, None, :, None].to(action.dtype)  # (m, 1, A, 1)
+    noise = torch.randn((m, candidates, *action.shape[1:]), generator=generator, device=action.device) * varied_arms
+    factor = torch.tensor(shrink, dtype=action.dtype, device=action.device)[None, :, None, None]  # (1, S, 1, 1)
+    moves = torch.cat(
+        (
+            (action.unsqueeze(1) + spread * noise).clamp(-1.0, 1.0),  # (m, C, A, n) drawn around the move
+            action.unsqueeze(1) * (1.0 - (1.0 - factor) * varied_arms),  # (m, S, A, n) the move shrunk
+            torch.zeros_like(action).unsqueeze(1),  # standing still
+        ),
+        dim=1,
+    )  # (m, C + S + 1, A, n)
+    safe = ~world.contact_if_moved(moves, env_ids, compiled).any(dim=-1)  # (m, C + S + 1)
     distance = (moves - action.unsqueeze(1)).flatten(2).norm(dim=-1).masked_fill(~safe, float("inf"))
     best = distance.argmin(dim=1)  # (m,)
     chosen = moves[torch.arange(m, device=action.device), best]
