@@ -28,6 +28,8 @@ class TaskConfig:
     """Obstacles in each agent's observation (M), nearest to its tool first."""
     link_offsets: bool = False
     """Add to each listed obstacle, per link, the vector from the link's closest point to the obstacle's nearest point ('default' and 'full' sets)."""
+    near_gaps: bool = False
+    """Add to each listed obstacle its link gaps' last 5 cm magnified: gap / 0.05 clipped to [-1, 1] ('default' and 'full' sets)."""
     picker_base: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Where the picker's base (joint 1) sits on the platform (m); the world frame's origin by default."""
     picker_base_yaw_deg: float = 0.0
@@ -52,10 +54,9 @@ class TaskConfig:
         check_choice("observations", self.observations, OBSERVATION_SETS)
         check_range("max_steps", self.max_steps, 1)
         check_range("nearest_obstacles", self.nearest_obstacles, 0, 64)
-        if self.link_offsets and self.observations in ("minimal", "paper"):
-            raise ValueError(
-                f"link_offsets=True needs the 'default' or 'full' observation set, not {self.observations!r}"
-            )
+        for option in ("link_offsets", "near_gaps"):
+            if getattr(self, option) and self.observations in ("minimal", "paper"):
+                raise ValueError(f"{option}=True needs the 'default' or 'full' observation set, not {self.observations!r}")
         for agent in self.agents:
             check_choice("agents", agent, ROLES)
         if len(set(self.agents)) != len(self.agents) or not self.agents:

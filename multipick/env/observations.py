@@ -34,6 +34,8 @@ class ObservationBuilder:
         max_steps: Episode step limit (for the time feature of the full set).
         link_offsets: Add to each listed obstacle, per link, the vector from the link's closest
             point to the obstacle's nearest point ('default' and 'full' sets; ``TaskConfig`` checks it).
+        near_gaps: Add to each listed obstacle its link gaps over ``NEAR_RANGE``, clipped to [-1, 1]:
+            the last centimetres before a contact magnified, as ``target_near`` does for the target.
     """
 
     def __init__(
@@ -44,8 +46,10 @@ class ObservationBuilder:
         nearest_obstacles: int,
         max_steps: int,
         link_offsets: bool = False,
+        near_gaps: bool = False,
     ):
         self.link_offsets = link_offsets
+        self.near_gaps = near_gaps
         self.world = world
         self.agents = agents
         self.observation_set = observation_set
@@ -105,6 +109,8 @@ class ObservationBuilder:
                     (f"obstacle_{i}_flexible", 1, 0.0, 1.0),
                     (f"obstacle_{i}_link_gaps", L, GAP_LOW, GAP_HIGH),
                 ]
+                if self.near_gaps:
+                    fields.append((f"obstacle_{i}_link_gaps_near", L, -1.0, 1.0))
                 if self.link_offsets:
                     fields.append((f"obstacle_{i}_link_offsets", 3 * L, -DISTANCE_BOUND, DISTANCE_BOUND))
             return fields
@@ -273,6 +279,8 @@ class ObservationBuilder:
                 obstacles.flexible.to(dtype).unsqueeze(1).expand(B, A, K).unsqueeze(-1),
                 world.obstacle_gap.transpose(2, 3),  # (B, A, K, L)
             ]
+            if self.near_gaps:
+                features.append((world.obstacle_gap.transpose(2, 3) / NEAR_RANGE).clamp(-1.0, 1.0))
             if self.link_offsets:
                 features.append(self._link_offsets())
         features = torch.cat(features, dim=-1) * present.to(dtype).unsqueeze(-1)  # (B, A, K, F)

@@ -59,7 +59,7 @@ class VecEnv:
         task.bind(self.world)
         self.observer = ObservationBuilder(
             self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps,
-            link_offsets=config.link_offsets,
+            link_offsets=config.link_offsets, near_gaps=config.near_gaps,
         )
         self._motion_terms = torch.compile(motion_terms, dynamic=False) if compile else motion_terms
         # The observations and the critic's state, each with the task's phases and progress: one kernel each
@@ -175,8 +175,9 @@ class VecEnv:
     def block_contacts(self, cost: float | None) -> None:
         """From now on a move that would touch something is not made, as behind a safety shield that
         lets the arms stand still: the arms of that world stand where they stood (which touched
-        nothing), each arm that would have touched pays ``cost`` (≤ 0) instead of ``k_obs``
-        (every arm of the world when ``collision_paid_by`` is 'team'), and the episode goes on; it
+        nothing), each arm that would have touched pays ``cost`` (≤ 0) instead of ``k_obs``, scaled
+        by the episode's collision share as ``k_obs`` is (see :meth:`scale_collisions`; every arm
+        of the world when ``collision_paid_by`` is 'team'), and the episode goes on; it
         succeeds if it places every bunch in time. For training a policy that is run behind the
         shield (``--planner policy+shield``). None (the default) ends an episode at its first
         contact, as every evaluation does.
@@ -191,8 +192,9 @@ class VecEnv:
         self.blocked_move_cost = None if cost is None else float(cost)
 
     def scale_collisions(self, share: float, restart: bool = False) -> None:
-        """A contact in the episodes that start from now on pays ``share`` × ``k_obs`` (a training
-        ramp; 1, the default, pays all of it); with ``restart`` the episodes under way pay it too."""
+        """A contact in the episodes that start from now on pays ``share`` × ``k_obs``, and a blocked
+        move ``share`` × its cost (a training ramp; 1, the default, pays all of it); with
+        ``restart`` the episodes under way pay it too."""
         check_range("collision share", share, 0.0, 1.0)
         self.collision_share = float(share)
         if restart:
@@ -293,7 +295,7 @@ class VecEnv:
         )
         if blocked is not None:  # the blocked moves' own price instead of k_obs
             payers = blocked.any(dim=-1, keepdim=True).expand_as(blocked) if cfg.collision_paid_by == "team" else blocked
-            collision = collision + torch.where(payers, self.blocked_move_cost, 0.0)
+            collision = collision + torch.where(payers, self.blocked_move_cost * self.episode_collision_share, 0.0)
         self.target_reached = self.target_reached | (within & ~collided)
         events = self.task.advance(world, within & ~collided)
         crashed = collided[:, 0]

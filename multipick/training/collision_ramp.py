@@ -4,7 +4,8 @@ With the full ``k_obs`` from the first iteration, two arms that have not yet lea
 touch an obstacle on most of their ways to a target, and keeping still pays better than reaching:
 a ``dual`` run can spend many minutes with both arms still before it learns to reach. Here a
 contact pays ``start`` × ``k_obs`` at iteration 0, rising linearly to the full ``k_obs`` after
-``iterations`` iterations. Every contact still ends the episode (the obstacles are solid and seen
+``iterations`` iterations; a move blocked by ``block_contacts`` pays the same share of its cost.
+Every contact not blocked still ends the episode (the obstacles are solid and seen
 throughout, unlike the obstacle curriculum), and the validation scenes, scored by success alone,
 never see the ramp. The ramp is counted in the run's iterations, so a resumed run goes on with it
 and every worker applies the same share.

@@ -97,7 +97,7 @@ class TrainConfig:
     replay_failed_from_success: float = 0.0
     """Training success rate from which ``replay_failed`` applies (it stays on once reached); 0: from the first iteration."""
     collision_ramp_iterations: int = 0
-    """Iterations over which a training contact's ``k_obs`` rises from ``collision_ramp_start`` × its value to all of it; 0: all of it from the start."""
+    """Iterations over which a training contact's ``k_obs`` (or a blocked move's cost) rises from ``collision_ramp_start`` × its value to all of it; 0: all of it from the start."""
     collision_ramp_start: float = 0.1
     """Share of ``k_obs`` a training contact pays at iteration 0 when ``collision_ramp_iterations`` is set."""
     forgive_contacts: int = 0

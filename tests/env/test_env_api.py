@@ -271,6 +271,21 @@ def test_a_blocked_move_is_not_made_costs_the_arm_that_would_touch_and_the_episo
         assert bool(terminations["picker"][touched].all())
 
 
+def test_a_blocked_move_pays_the_collision_share_of_its_episode():
+    env = multipick.make_vec_env("dual", num_envs=64, seed=5, max_steps=120)
+    env.block_contacts(-0.5)
+    env.scale_collisions(0.25, restart=True)  # a training ramp's first share, the episodes under way too
+    direction = {agent: torch.rand(64, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1 for agent in env.agents}
+    blocked = 0
+    for _ in range(40):
+        would_touch = env.world.contact_if_moved(torch.stack([direction[a] for a in env.agents], dim=1)[:, None])[:, 0]  # (B, A)
+        _, _, _, _, infos = env.step(direction)
+        cost = torch.stack([infos[agent]["reward_terms"]["collision"] for agent in env.agents], dim=1)  # (B, A)
+        assert torch.equal(cost, torch.where(would_touch, -0.125, 0.0))
+        blocked += int(would_touch.sum())
+    assert blocked > 20
+
+
 def test_without_forgiven_contacts_the_first_contact_ends_the_episode():
     env = multipick.make_vec_env("pick", num_envs=64, seed=5, max_steps=200)
     direction = torch.rand(64, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1

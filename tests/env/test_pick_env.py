@@ -147,6 +147,31 @@ def test_link_offsets_reach_from_each_link_to_the_obstacle_listed_beside_them():
         multipick.make_env("dual", observations="minimal", link_offsets=True)
 
 
+def test_near_gaps_magnify_the_last_centimetres_of_each_listed_link_gap():
+    env = multipick.make_vec_env("dual", num_envs=32, seed=4, near_gaps=True)
+    plain = multipick.make_vec_env("dual", num_envs=32, seed=4)
+    M, L = env.config.nearest_obstacles, env.world.n_capsules
+    assert env.observation_dim == plain.observation_dim + M * L
+    layout = {name: slice(start, stop) for name, start, stop in env.observer.agent_layout()}
+    near_values = []
+    for _ in range(6):
+        actions = {agent: torch.rand(32, 4) * 2 - 1 for agent in env.agents}
+        obs, *_ = env.step(actions)
+        plain_obs, *_ = plain.step(actions)
+        for agent in env.agents:
+            for i in range(M):
+                gaps = obs[agent][:, layout[f"obstacle_{i}_link_gaps"]]
+                near = obs[agent][:, layout[f"obstacle_{i}_link_gaps_near"]]
+                assert torch.allclose(near, (gaps / 0.05).clamp(-1, 1), atol=1e-6)
+                near_values.append(near[(near > -1) & (near < 1)])
+            # The other features are those of the same world without the option
+            kept = torch.cat([obs[agent][:, s] for name, s in layout.items() if not name.endswith("_gaps_near")], dim=1)
+            assert torch.allclose(kept, plain_obs[agent], atol=1e-6)
+    assert torch.cat(near_values).numel() > 20  # some links within 5 cm of a listed obstacle
+    with pytest.raises(ValueError, match="near_gaps.*'default' or 'full'.*'paper'"):
+        multipick.make_env("dual", observations="paper", near_gaps=True)
+
+
 def test_apf_reward_is_selectable():
     env = multipick.make_vec_env("pick", num_envs=16, seed=0, obstacle_reward="apf", rho=0.3, k_r=0.01)
     total = 0.0
