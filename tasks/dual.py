@@ -46,7 +46,9 @@ class DualTask(Task):
     """Two cooperating arms: the whole task machine."""
 
     config_class = DualConfig
-    training_defaults = {"entropy_coef": 0.0, "max_std": 1.0, "learning_epochs": 2, "block_contacts": -5.0}
+    training_defaults = {
+        "entropy_coef": 0.0, "max_std": 1.0, "learning_epochs": 2, "block_contacts": -20.0, "collision_ramp_iterations": 120,
+    }  # fmt: skip
     """Bounded action noise and no entropy bonus: without them the learned std of the two
     arms grows past 3 (actions are clipped at ±1, so a larger std costs nothing) and dual never learns.
     Two passes over each rollout instead of four: an iteration takes 2.5 instead of 4.1 s, and per
@@ -55,4 +57,9 @@ class DualTask(Task):
     Contacts blocked in training, each costing 5, instead of ending the episode: ended by a contact,
     runs could place nothing for 9 to over 16 minutes (the arms keeping still); blocked, three runs left
     that in 2.5–4 minutes, and the policy alone is as good (30 minutes: 73.4 % and 74.8 % on 1000
-    held-out scenes, against 73.6 % and 69.4 %), behind the shield 88.4 % and 89.4 %."""
+    held-out scenes, against 73.6 % and 69.4 %), behind the shield 88.4 % and 89.4 %.
+    A blocked move costs 20 rather than 5: on seed 3, 30 minutes, 79.2 % alone against 74.5 %
+    (collisions 13.6 % against 20.5 %). The cost ramps up from a tenth over the first 120
+    iterations (the collision ramp): at full cost from the start, a plain 15-minute run (seed 1)
+    placed nothing on an AMD EPYC machine, at 20 as at 5; with the ramp it left that stall within
+    4 minutes and did 60.8 % alone. The ramp slowed seed 3 (70.4 % after 30 minutes)."""
