@@ -54,7 +54,7 @@ class DualTask(Task):
     Two passes over each rollout instead of four: an iteration takes 2.5 instead of 4.1 s, and per
     iteration it learns no slower (best validation in 30 minutes 77.1 % and 77.9 % in two runs, against
     70.7 %); one pass stalled (the arms learned to keep still before they learned to reach).
-    Contacts blocked in training, each costing 5, instead of ending the episode: ended by a contact,
+    Contacts blocked in training (first at a cost of 5) instead of ending the episode: ended by a contact,
     runs could place nothing for 9 to over 16 minutes (the arms keeping still); blocked, three runs left
     that in 2.5–4 minutes, and the policy alone is as good (30 minutes: 73.4 % and 74.8 % on 1000
     held-out scenes, against 73.6 % and 69.4 %), behind the shield 88.4 % and 89.4 %.

@@ -274,13 +274,14 @@ class ObservationBuilder:
             present.to(dtype).unsqueeze(-1),
         ]
         if self.observation_set != "paper":
+            gaps = world.obstacle_gap.transpose(2, 3)  # (B, A, K, L)
             features += [
                 rotation_to_6d(obstacles.rotation).unsqueeze(1).expand(B, A, K, 6),
                 obstacles.flexible.to(dtype).unsqueeze(1).expand(B, A, K).unsqueeze(-1),
-                world.obstacle_gap.transpose(2, 3),  # (B, A, K, L)
+                gaps,
             ]
             if self.near_gaps:
-                features.append((world.obstacle_gap.transpose(2, 3) / NEAR_RANGE).clamp(-1.0, 1.0))
+                features.append((gaps / NEAR_RANGE).clamp(-1.0, 1.0))
             if self.link_offsets:
                 features.append(self._link_offsets())
         features = torch.cat(features, dim=-1) * present.to(dtype).unsqueeze(-1)  # (B, A, K, F)

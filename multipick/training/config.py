@@ -99,7 +99,7 @@ class TrainConfig:
     collision_ramp_iterations: int = 0
     """Iterations over which a training contact's ``k_obs`` (or a blocked move's cost) rises from ``collision_ramp_start`` × its value to all of it; 0: all of it from the start."""
     collision_ramp_start: float = 0.1
-    """Share of ``k_obs`` a training contact pays at iteration 0 when ``collision_ramp_iterations`` is set."""
+    """Share of ``k_obs`` (or of a blocked move's cost) a training contact pays at iteration 0 when ``collision_ramp_iterations`` is set."""
     forgive_contacts: int = 0
     """Contacts a training episode survives: each pays ``k_obs`` and is undone, and the episode goes on (validation, ``evaluate``: none)."""
     random_episode_start: bool = False
