@@ -31,4 +31,4 @@ class PickTask(Task):
     the learned std climbs past 1 after the policy's best (about iteration 100) and the deterministic
     policy gets worse (98.9 % on validation scenes at best, 95.5 % at the end of 15 minutes). A failed
     scene comes back up to 3 times: the few scenes the policy still fails (about 1 %) get more of the
-    training (see the README's *Measured*)."""
+    training (see docs/measured.md)."""

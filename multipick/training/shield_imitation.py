@@ -11,7 +11,7 @@ arms that touch nothing are not labelled. After PPO's update, PPO's optimiser ta
 steps on the squared distance of the mean from targets drawn from the latest ``capacity`` labelled
 rows (as DAgger aggregates the expert's labels over the states the learner visits).
 
-Measured on ``dual`` it slowed learning and traded collisions for time-outs (README, *Measured*):
+Measured on ``dual`` it slowed learning and traded collisions for time-outs (docs/measured.md):
 off by default.
 
 With ``from_success`` the imitation waits until the policy's success rate on the validation scenes
