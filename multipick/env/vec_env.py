@@ -83,6 +83,7 @@ class VecEnv:
         self.episode_collision_share = torch.ones(B, 1, device=dev)  # (B, 1) the share of each world's episode
         self.contacts_forgiven = 0  # contacts a training episode survives (see forgive_contacts)
         self.episode_contacts = torch.zeros(B, dtype=torch.int64, device=dev)  # (B,) contacts forgiven this episode
+        self.episode_blocked = torch.zeros(B, dtype=torch.int64, device=dev)  # (B,) moves blocked this episode
         self.blocked_move_cost: float | None = None  # what a move that would touch costs when it is blocked (see block_contacts)
         self.task.reset_idx(self.world, torch.arange(B, device=dev))
         self.targets = self._task_targets(self.world)  # (B, A, 3) each agent's current target
@@ -230,6 +231,7 @@ class VecEnv:
         self.episode_terms[env_ids] = 0.0
         self.path_length[env_ids] = 0.0
         self.episode_contacts[env_ids] = 0
+        self.episode_blocked[env_ids] = 0
         self.episode_collision_share[env_ids] = self.collision_share
         changed = torch.zeros(self.num_envs, len(self.agents), dtype=torch.bool, device=self.device)
         changed[env_ids] = True
@@ -296,6 +298,7 @@ class VecEnv:
         if blocked is not None:  # the blocked moves' own price instead of k_obs
             payers = blocked.any(dim=-1, keepdim=True).expand_as(blocked) if cfg.collision_paid_by == "team" else blocked
             collision = collision + torch.where(payers, self.blocked_move_cost * self.episode_collision_share, 0.0)
+            self.episode_blocked += blocked.any(dim=-1)
         self.target_reached = self.target_reached | (within & ~collided)
         events = self.task.advance(world, within & ~collided)
         crashed = collided[:, 0]
@@ -398,6 +401,7 @@ class VecEnv:
         stats["terms"] = self.episode_terms.clone()  # (B, A, T)
         stats["bunches_cut"] = self.task.bunches_cut - self.task.bunches_dropped
         stats["bunches_placed"] = self.task.bunches_placed.clone()
+        stats["blocked_moves"] = self.episode_blocked.clone()  # 0 unless contacts are blocked
         return stats
 
     def _infos(self, step_terms: torch.Tensor | None, episode: dict | None) -> dict:
@@ -407,7 +411,7 @@ class VecEnv:
             if step_terms is not None:
                 info["reward_terms"] = {name: step_terms[:, i, t] for t, name in enumerate(REWARD_TERMS)}
             if episode is not None:
-                keys = ("done", "success", "collided", "steps", "bunches_cut", "bunches_placed")
+                keys = ("done", "success", "collided", "steps", "bunches_cut", "bunches_placed", "blocked_moves")
                 agent_episode = {key: episode[key] for key in keys}
                 agent_episode["path_length"] = episode["path_length"][:, i]
                 for t, name in enumerate(REWARD_TERMS):

@@ -14,6 +14,8 @@ CHECKPOINT_PATTERN = re.compile(r"^model_(\d+)\.pt$")
 """A run's checkpoints are ``model_<iterations done>.pt``."""
 BEST_CHECKPOINT = "model_best.pt"
 """The checkpoint that did best on the held-out validation scenes so far."""
+AVERAGE_STATE = "actor_average_state_dict"
+"""The key of a checkpoint's averaged actor (``TrainConfig.average_decay``): the policy it hands on."""
 
 
 def checkpoints(run_dir: str | Path) -> list[tuple[int, Path]]:
@@ -80,6 +82,9 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
 class Policy:
     """A trained actor on plain tensors: per-agent observations in, deterministic actions out.
 
+    The actor is the checkpoint's averaged actor where its run kept one (``average_decay``), else
+    the training actor.
+
     Args:
         payload: A checkpoint as :func:`read_checkpoint` returns it.
         device: Device of the network.
@@ -101,7 +106,7 @@ class Policy:
         )
         actor_class, actor_cfg = resolve_class(rsl_cfg["actor"])
         self.actor = actor_class(obs, rsl_cfg["obs_groups"], "actor", dims["actions"], **actor_cfg)
-        self.actor.load_state_dict(payload["actor_state_dict"])
+        self.actor.load_state_dict(payload.get(AVERAGE_STATE, payload["actor_state_dict"]))  # the run's policy
         self.actor.to(self.device).eval()
         self.network = inference_network(self.actor)
 

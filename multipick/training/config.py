@@ -112,6 +112,8 @@ class TrainConfig:
     """Moves drawn around a touching mean move in search of the closest safe one (shield imitation)."""
     imitation_from_success: float = 0.0
     """Success rate on the validation scenes from which the shield imitation runs (it stays on once reached, checked at every checkpoint); 0: from the first iteration."""
+    average_decay: float = 0.0
+    """Share of the running average of the actor's weights kept at each update (``PolicyAverage``): validation, ``model_best.pt``, ``evaluate`` and ``export`` use the average; 0: the last weights."""
     clipped_value_loss: bool = True
     """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
     mixed_precision: bool | None = None
@@ -161,6 +163,8 @@ class TrainConfig:
         check_range("imitation_from_success", self.imitation_from_success, 0.0, 1.0)
         if self.imitation_from_success and self.validation_episodes == 0:
             raise ValueError("imitation_from_success needs validation scenes (validation_episodes > 0): it starts on their success rate")
+        if not 0.0 <= self.average_decay < 1.0:
+            raise ValueError(f"average_decay={self.average_decay!r} is out of range; allowed: >= 0.0 and < 1.0")
         check_range("collision_ramp_iterations", self.collision_ramp_iterations, 0)
         check_range("collision_ramp_start", self.collision_ramp_start, 0.0, 1.0)
         check_range("record_every", self.record_every, 0)

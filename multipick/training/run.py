@@ -97,12 +97,12 @@ def run_training(
         )
         best = run_dir / BEST_CHECKPOINT
         if checkpoint is not None and best.is_file():  # a resumed run keeps the best it already had
-            validation.best_success = read_checkpoint(best)["infos"].get("validation", {}).get("success_rate", -1.0)
+            validation.best_success = read_checkpoint(best)["infos"].get("validation", {}).get(validation.criterion, -1.0)
     runner = MultipickRunner(
         env, train_cfg, workers, str(run_dir), device, run_info, validation, config.noise_bound(), curriculum,
         rollout_bfloat16=config.rollout_bfloat16, collision_ramp=config.collision_ramp(),
         compile_networks=config.compile_networks, replay_schedule=replay_schedule,
-        random_episode_start=config.random_episode_start,
+        random_episode_start=config.random_episode_start, average_decay=config.average_decay,
         imitation=None if not config.imitate_shield else ShieldImitation(
             env, config.imitate_shield, config.imitation_candidates, seed=config.seed + workers.rank,
             from_success=config.imitation_from_success,

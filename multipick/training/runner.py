@@ -21,16 +21,21 @@ from rsl_rl.runners import OnPolicyRunner
 
 from multipick.files import atomic_save
 from multipick.training.agent_rows import AgentRowsEnv
-from multipick.training.checkpoint import BEST_CHECKPOINT, read_checkpoint
+from multipick.training.checkpoint import (
+    AVERAGE_STATE,
+    BEST_CHECKPOINT,
+    read_checkpoint,
+)
 from multipick.training.collision_ramp import CollisionRamp
 from multipick.training.curriculum import ObstacleCurriculum
 from multipick.training.models import MultipickMLPModel
 from multipick.training.noise import ActionNoiseBound
+from multipick.training.policy_average import PolicyAverage
 from multipick.training.progress import Progress, StopRequest, iteration_stats
 from multipick.training.replay_schedule import ReplaySchedule
 from multipick.training.shield_imitation import ShieldImitation
 from multipick.training.storage import RowGatherStorage
-from multipick.training.validation import Validation
+from multipick.training.validation import VALIDATION_KEYS, Validation
 from multipick.training.workers import Workers
 
 
@@ -67,6 +72,8 @@ class MultipickRunner(OnPolicyRunner):
             ``init_at_random_ep_len``), so that the batch's time-outs do not all come together.
         imitation: The shield imitation that labels the rollout's touching mean moves and fits the
             actor to them after each update, or None.
+        average_decay: Keep a running average of the actor's weights (``PolicyAverage``) with this
+            decay per update; validation plays it and checkpoints carry it as the run's policy. 0: none.
     """
 
     def __init__(
@@ -75,7 +82,7 @@ class MultipickRunner(OnPolicyRunner):
         curriculum: ObstacleCurriculum | None = None, rollout_bfloat16: bool = False,
         collision_ramp: CollisionRamp | None = None, compile_networks: bool = False,
         replay_schedule: ReplaySchedule | None = None, random_episode_start: bool = False,
-        imitation: ShieldImitation | None = None,
+        imitation: ShieldImitation | None = None, average_decay: float = 0.0,
     ):  # fmt: skip
         self.imitation = imitation
         self.workers = workers
@@ -97,6 +104,7 @@ class MultipickRunner(OnPolicyRunner):
         with self._quiet():
             super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.alg.storage = RowGatherStorage.sharing(self.alg.storage)
+        self.policy_average = PolicyAverage(self.alg.actor, average_decay) if average_decay > 0 else None
         if compile_networks:
             self._compile_networks()
 
@@ -137,6 +145,8 @@ class MultipickRunner(OnPolicyRunner):
             payload["infos"]["replay_schedule"] = self.replay_schedule.state()
         if self.imitation is not None:
             payload["infos"]["shield_imitation"] = self.imitation.state()
+        if self.policy_average is not None:  # the policy the checkpoint hands on (see ``checkpoint.Policy``)
+            payload[AVERAGE_STATE] = self.policy_average.state_dict()
         atomic_save(payload, path)
 
     def load_checkpoint(self, path: str | Path) -> int:
@@ -151,6 +161,11 @@ class MultipickRunner(OnPolicyRunner):
             self.env.replay_failed_scenes(self.replay_schedule.replays)
         if self.imitation is not None and "shield_imitation" in payload["infos"]:
             self.imitation.restore(payload["infos"]["shield_imitation"])
+        if self.policy_average is not None:  # a checkpoint of a run without the average starts it afresh
+            if AVERAGE_STATE in payload:
+                self.policy_average.load_state_dict(payload[AVERAGE_STATE])
+            else:
+                self.policy_average.restart(self.alg.actor)
         return self.current_learning_iteration
 
     def parameters_identical(self) -> bool:
@@ -226,6 +241,8 @@ class MultipickRunner(OnPolicyRunner):
                     losses["imitation"] = self.imitation.fit(alg, lambda flag: self.workers.any(flag, self.device))
                 if self.noise_bound is not None:  # the checkpoint's std inside the bound it was trained under
                     self.noise_bound.apply(alg.actor.distribution, self.current_learning_iteration)
+                if self.policy_average is not None:
+                    self.policy_average.update(alg.actor)
                 learn_time = time.monotonic() - tic
                 it = self.current_learning_iteration
                 self.current_learning_iteration = it + 1
@@ -329,12 +346,13 @@ class MultipickRunner(OnPolicyRunner):
         infos = {"workers_identical": identical, "workers": self.workers.world_size}
         if self.validation is not None:
             self.alg.eval_mode()
-            result = self.validation.run(self.alg.get_policy(), self.env.agents)
+            played = self.alg.get_policy() if self.policy_average is None else self.policy_average.model
+            result = self.validation.run(played, self.env.agents)
             self.alg.train_mode()
-            infos["validation"] = {key: result[key] for key in ("episodes", "success_rate", "collision_rate", "timeout_rate", "mean_steps")}
+            infos["validation"] = {key: result[key] for key in VALIDATION_KEYS if key in result}
             self.validations.append({"iteration": it, **infos["validation"]})
             if self.logger.writer is not None:
-                for key in ("success_rate", "collision_rate", "timeout_rate", "mean_steps"):
+                for key in infos["validation"].keys() - {"episodes"}:
                     self.logger.writer.add_scalar(f"Validation/{key}", result[key], it)
         path = Path(self.logger.log_dir) / f"model_{it}.pt"
         self.save(str(path), infos)

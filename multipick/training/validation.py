@@ -10,6 +10,8 @@ from multipick.env.episodes import run_episodes
 
 VALIDATION_SEED_BASE = 900_000_000
 """Validation scenes are the first episodes of worlds from this seed up: never trained on, never evaluated on."""
+VALIDATION_KEYS = ("episodes", "success_rate", "alone_success_rate", "collision_rate", "timeout_rate", "mean_steps")
+"""The figures of a validation that a checkpoint and the run's summary keep (``alone_success_rate``: blocking runs only)."""
 
 
 def deterministic_actions(actor, agents: tuple[str, ...], observations: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -38,7 +40,10 @@ class Validation:
             validation blocks them too (see ``VecEnv.block_contacts``: as a shield that stands still,
             at the cost of a compiled step; the shield of ``evaluate`` tests 65 moves per blocked
             world, eagerly, which early in a run takes minutes per validation); None: a contact
-            ends the episode.
+            ends the episode. Such a validation also counts ``alone_success_rate``, the episodes that
+            succeed with no move blocked: each plays exactly as with contacts ending the episode
+            (the policy's own success, ``evaluate --planner policy``), and the best checkpoint is
+            the one best by it.
     """
 
     def __init__(
@@ -62,11 +67,21 @@ class Validation:
         else:
             self._env.reset(seed=VALIDATION_SEED_BASE)  # world i's first episode again, as when it was built
         results = run_episodes(self._env, lambda obs: deterministic_actions(actor, agents, obs))
-        return results.summary(agents)
+        summary = results.summary(agents)
+        if self.block_contacts is not None:  # an episode that never blocked a move played as it would alone
+            episodes = results.stats[agents[0]]
+            alone = episodes["success"].bool() & (episodes["blocked_moves"] == 0)
+            summary["alone_success_rate"] = alone.double().mean().item()
+        return summary
+
+    @property
+    def criterion(self) -> str:
+        """The figure the best checkpoint is chosen by: the policy's own success where moves are blocked."""
+        return "success_rate" if self.block_contacts is None else "alone_success_rate"
 
     def improved(self, summary: dict) -> bool:
-        """Whether ``summary`` beats every earlier validation (a higher success rate); remembers it if so."""
-        if summary["success_rate"] > self.best_success:
-            self.best_success = summary["success_rate"]
+        """Whether ``summary`` beats every earlier validation (by :attr:`criterion`); remembers it if so."""
+        if summary[self.criterion] > self.best_success:
+            self.best_success = summary[self.criterion]
             return True
         return False

@@ -286,6 +286,29 @@ def test_a_blocked_move_pays_the_collision_share_of_its_episode():
     assert blocked > 20
 
 
+def test_an_episode_reports_how_many_of_its_moves_were_blocked():
+    env = multipick.make_vec_env("dual", num_envs=64, seed=5, max_steps=30)
+    env.block_contacts(-0.5)
+    direction = {agent: torch.rand(64, env.action_dim, generator=torch.Generator().manual_seed(1)) * 2 - 1 for agent in env.agents}
+    counted = torch.zeros(64, dtype=torch.int64)  # steps of the episode under way in which a move was blocked
+    checked = 0
+    for _ in range(70):
+        would_touch = env.world.contact_if_moved(torch.stack([direction[a] for a in env.agents], dim=1)[:, None])[:, 0]
+        counted += would_touch.any(dim=-1)
+        _, _, _, _, infos = env.step(direction)
+        episode = infos["picker"].get("episode")
+        if episode is not None:
+            ended = episode["done"]
+            assert torch.equal(episode["blocked_moves"][ended], counted[ended])
+            checked += int((counted[ended] > 0).sum())
+            counted[ended] = 0
+    assert checked > 5
+    plain = multipick.make_vec_env("dual", num_envs=4, seed=5, max_steps=3)
+    for _ in range(3):
+        _, _, _, _, infos = plain.step({agent: torch.ones(4, plain.action_dim) for agent in plain.agents})
+    assert int(infos["picker"]["episode"]["blocked_moves"].sum()) == 0  # nothing is blocked unless asked
+
+
 def test_without_forgiven_contacts_the_first_contact_ends_the_episode():
     env = multipick.make_vec_env("pick", num_envs=64, seed=5, max_steps=200)
     direction = torch.rand(64, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1

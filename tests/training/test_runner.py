@@ -395,3 +395,29 @@ def test_a_run_can_start_its_worlds_at_random_steps_of_their_first_episode(tiny_
     assert together.max() <= 8  # one iteration of 8 steps from step 0
     assert (spread > 8).sum() >= 8 and len(set(spread.tolist())) >= 8  # started all over their first episode
 
+
+
+def test_a_run_validates_keeps_and_resumes_the_average_of_its_actor(tiny_config, monkeypatch):
+    played = []
+    run_validation = Validation.run
+
+    def watched_run(self, actor, agents):  # what validation plays: the averaged actor, not the trained one
+        played.append({name: value.clone() for name, value in actor.state_dict().items()})
+        return run_validation(self, actor, agents)
+
+    monkeypatch.setattr(Validation, "run", watched_run)
+    first = run_training(tiny_config(average_decay=0.5), quiet=True)
+    payload = read_checkpoint(f"{first['run_dir']}/model_2.pt")
+    average, actor = payload["actor_average_state_dict"], payload["actor_state_dict"]
+    assert any(not torch.equal(average[name], actor[name]) for name in actor if name.startswith("mlp."))
+    assert torch.equal(average["obs_normalizer._mean"], actor["obs_normalizer._mean"])  # the actor's statistics
+    assert all(torch.equal(played[-1][name], average[name]) for name in average)
+    policy = Policy.load(f"{first['run_dir']}/model_2.pt")  # the policy a checkpoint hands on is the average
+    assert all(torch.equal(policy.actor.state_dict()[name], average[name]) for name in average)
+    run_training(tiny_config(average_decay=0.5, iterations=1), resume=first["run_dir"], quiet=True)
+    after = read_checkpoint(f"{first['run_dir']}/model_3.pt")
+    for name, value in after["actor_state_dict"].items():  # resumed: the saved average moved half-way to the actor
+        if name.startswith("mlp."):
+            assert torch.allclose(after["actor_average_state_dict"][name], average[name].lerp(value, 0.5))
+    with pytest.raises(ValueError, match="average_decay=1.0 is out of range"):
+        run_training(tiny_config(average_decay=1.0, run_name="never"), quiet=True)
