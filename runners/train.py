@@ -323,7 +323,8 @@ def report(summary: dict, shielded: bool = False) -> None:
     best = summary.get("best")
     if best:
         checkpoint = best["checkpoint"]
-        print(f"best on {best['episodes']} validation scenes: iteration {best['iteration']}, success {best['success_rate']:.1%}")
+        alone = f" ({best['alone_success_rate']:.1%} with no move blocked)" if "alone_success_rate" in best else ""
+        print(f"best on {best['episodes']} validation scenes: iteration {best['iteration']}, success {best['success_rate']:.1%}{alone}")
     print(f"policy: {checkpoint}")
     planners = " --planner policy,policy+shield" if shielded else ""
     print(f"evaluate it: multipick evaluate --checkpoint {checkpoint}{planners} --episodes 1000 --seed 7")

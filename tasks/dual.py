@@ -48,6 +48,7 @@ class DualTask(Task):
     config_class = DualConfig
     training_defaults = {
         "entropy_coef": 0.0, "max_std": 1.0, "learning_epochs": 2, "block_contacts": -20.0, "collision_ramp_iterations": 120,
+        "average_decay": 0.98,
     }  # fmt: skip
     """Bounded action noise and no entropy bonus: without them the learned std of the two
     arms grows past 3 (actions are clipped at ±1, so a larger std costs nothing) and dual never learns.
@@ -62,4 +63,7 @@ class DualTask(Task):
     (collisions 13.6 % against 20.5 %). The cost ramps up from a tenth over the first 120
     iterations (the collision ramp): at full cost from the start, a plain 15-minute run (seed 1)
     placed nothing on an AMD EPYC machine, at 20 as at 5; with the ramp it left that stall within
-    4 minutes and did 60.8 % alone. The ramp slowed seed 3 (70.4 % after 30 minutes)."""
+    4 minutes and did 60.8 % alone. The ramp slowed seed 3 (70.4 % after 30 minutes).
+    The policy handed on is the running average of the actor's weights (decay 0.98 per update, about
+    the last 50 updates): the same 30-minute seed-3 run gave 73.8 % alone with it, where its trained
+    actor swung between 59.5 and 70.4 % over the last 80 iterations."""

@@ -133,6 +133,7 @@ def test_a_task_trains_on_its_own_defaults_unless_told_otherwise(tmp_path):
     assert (pick.replay_failed, dual.replay_failed) == (3, 0)
     assert (pick.block_contacts, dual.block_contacts) == (None, -20.0)
     assert (pick.collision_ramp_iterations, dual.collision_ramp_iterations) == (0, 120)
+    assert (pick.average_decay, dual.average_decay) == (0.0, 0.98)
     assert pick.learning_epochs == 4  # the project-wide default
     changed = config("--task", "dual", "--train", "final_std=0.5", "--train", "entropy_coef=0.001", "--train", "learning_epochs=3")
     assert (changed.final_std, changed.entropy_coef, changed.max_std, changed.learning_epochs) == (0.5, 0.001, 1.0, 3)
