@@ -97,7 +97,8 @@ def run_training(
         )
         best = run_dir / BEST_CHECKPOINT
         if checkpoint is not None and best.is_file():  # a resumed run keeps the best it already had
-            validation.best_success = read_checkpoint(best)["infos"].get("validation", {}).get(validation.criterion, -1.0)
+            kept = read_checkpoint(best)["infos"].get("validation", {})  # a best kept before the alone count: its success
+            validation.best_success = kept.get(validation.criterion, kept.get("success_rate", -1.0))
     runner = MultipickRunner(
         env, train_cfg, workers, str(run_dir), device, run_info, validation, config.noise_bound(), curriculum,
         rollout_bfloat16=config.rollout_bfloat16, collision_ramp=config.collision_ramp(),

@@ -43,7 +43,9 @@ class Validation:
             ends the episode. Such a validation also counts ``alone_success_rate``, the episodes that
             succeed with no move blocked: each plays exactly as with contacts ending the episode
             (the policy's own success, ``evaluate --planner policy``), and the best checkpoint is
-            the one best by it.
+            the one best by it. With the default observations the two counts agree: a blocked
+            deterministic episode stands in the same state and asks for the same move for good.
+            They can differ with the ``full`` set, which sees the time and the last action.
     """
 
     def __init__(
