@@ -296,9 +296,10 @@ class VecEnv:
             collided if cfg.collision_paid_by == "team" else touching, penetration, cfg.k_obs * self.episode_collision_share, cfg.k_flex
         )
         if blocked is not None:  # the blocked moves' own price instead of k_obs
-            payers = blocked.any(dim=-1, keepdim=True).expand_as(blocked) if cfg.collision_paid_by == "team" else blocked
+            world_blocked = blocked.any(dim=-1)  # (B,) the worlds whose move was not made
+            payers = world_blocked[:, None].expand_as(blocked) if cfg.collision_paid_by == "team" else blocked
             collision = collision + torch.where(payers, self.blocked_move_cost * self.episode_collision_share, 0.0)
-            self.episode_blocked += blocked.any(dim=-1)
+            self.episode_blocked += world_blocked
         self.target_reached = self.target_reached | (within & ~collided)
         events = self.task.advance(world, within & ~collided)
         crashed = collided[:, 0]
@@ -307,7 +308,7 @@ class VecEnv:
         step_terms = torch.stack((goal, obstacle, time, collision, events.team), dim=-1)  # (B, A, T)
         reward = step_terms.sum(dim=-1)
         self.episode_terms += step_terms
-        self.last_action = action if blocked is None else torch.where(blocked.any(dim=-1)[:, None, None], 0.0, action)  # the move made
+        self.last_action = action if blocked is None else torch.where(world_blocked[:, None, None], 0.0, action)  # the move made
 
         # Episode ends
         completed = events.success & ~crashed

@@ -37,12 +37,7 @@ class PolicyAverage:
         """Moves the average ``1 − decay`` of the way to ``actor``'s parameters and takes its buffers."""
         for average, live in zip(self.model.parameters(), actor.parameters(), strict=True):
             average.lerp_(live.detach(), 1.0 - self.decay)
-        self.copy_buffers(actor)
-
-    @torch.no_grad()
-    def copy_buffers(self, actor: nn.Module) -> None:
-        """Takes ``actor``'s buffers (the normaliser's statistics, learned from every rollout)."""
-        for average, live in zip(self.model.buffers(), actor.buffers(), strict=True):
+        for average, live in zip(self.model.buffers(), actor.buffers(), strict=True):  # the normaliser's statistics
             average.copy_(live)
 
     @torch.no_grad()
