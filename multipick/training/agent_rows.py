@@ -8,6 +8,9 @@ from tensordict import TensorDict
 
 from multipick.env.vec_env import REWARD_TERMS, VecEnv
 
+EPISODE_COUNTS = ("episodes", "successes", "collisions", "steps", "bunches_placed", "blocked_moves")
+"""The counts that open :class:`EpisodeTotals`, in order: summed over the episodes that ended."""
+
 
 class AgentRowsEnv(RslVecEnv):
     """Every agent of every world is one row: row ``w * A + a`` is agent ``a`` of world ``w``.
@@ -21,8 +24,8 @@ class AgentRowsEnv(RslVecEnv):
 
     A world that ends ends for all its agents: ``dones`` and ``extras["time_outs"]`` (truncations,
     for bootstrapping) repeat per agent. ``extras["log"]``, on steps where episodes end, holds
-    per-episode values (success, collision, steps, bunches placed and every agent's summed reward
-    terms) that rsl-rl's logger averages into TensorBoard.
+    per-episode values (success, collision, steps, bunches placed, moves blocked and every agent's
+    summed reward terms) that rsl-rl's logger averages into TensorBoard.
 
     Args:
         env: The batched multipick environment (with ``autoreset``).
@@ -128,9 +131,10 @@ class EpisodeTotals:
     def __init__(self, agents: tuple[str, ...], device: torch.device):
         self.agents = agents
         self.device = device
-        # counts: episodes, successes, collisions, steps, bunches placed, then per agent its summed
-        # reward, then per agent and term the summed term
-        self.totals = torch.zeros(5 + len(agents) * (1 + len(REWARD_TERMS)), dtype=torch.float64, device=device)
+        # EPISODE_COUNTS, then per agent its summed reward, then per agent and term the summed term
+        self.totals = torch.zeros(
+            len(EPISODE_COUNTS) + len(agents) * (1 + len(REWARD_TERMS)), dtype=torch.float64, device=device
+        )
 
     def add(self, infos: dict) -> dict[str, torch.Tensor]:
         """Adds the episodes ending this step; returns their per-episode values for rsl-rl's logger."""
@@ -145,6 +149,7 @@ class EpisodeTotals:
             "Episode/collision": of_ended(first["collided"]).float(),
             "Episode/steps": of_ended(first["steps"]).float(),
             "Episode/bunches_placed": of_ended(first["bunches_placed"]).float(),
+            "Episode/blocked_moves": of_ended(first["blocked_moves"]).float(),  # steps whose move was blocked
         }
         returns, term_sums = [], []
         for agent in self.agents:
@@ -161,13 +166,13 @@ class EpisodeTotals:
         counts = torch.stack(
             [log["Episode/success"].new_tensor(ended.numel()), log["Episode/success"].sum(),
              log["Episode/collision"].sum(), log["Episode/steps"].sum(), log["Episode/bunches_placed"].sum(),
-             *returns, *term_sums]
+             log["Episode/blocked_moves"].sum(), *returns, *term_sums]
         ).to(torch.float64)  # fmt: skip
         self.totals += counts
         return log
 
     def pop(self) -> torch.Tensor:
-        """The totals since the last call ``(5 + A * (1 + len(REWARD_TERMS)),)``, then cleared."""
+        """The totals since the last call ``(len(EPISODE_COUNTS) + A * (1 + len(REWARD_TERMS)),)``, then cleared."""
         totals = self.totals.clone()
         self.totals.zero_()
         return totals

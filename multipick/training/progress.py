@@ -12,10 +12,21 @@ import time
 import torch
 
 from multipick.env.vec_env import REWARD_TERMS
+from multipick.training.agent_rows import EPISODE_COUNTS
 
 
-def iteration_stats(totals: torch.Tensor, agents: tuple[str, ...], env_steps_per_second: float) -> dict:
-    """The progress figures of one iteration from the summed episode totals of every worker."""
+def iteration_stats(
+    totals: torch.Tensor, agents: tuple[str, ...], env_steps_per_second: float, blocking: bool = False
+) -> dict:
+    """The progress figures of one iteration from the summed episode totals of every worker.
+
+    Args:
+        totals: :class:`EpisodeTotals` of the iteration, summed over the workers.
+        agents: Agent names, in row order.
+        env_steps_per_second: World steps per second of the iteration (collection and update).
+        blocking: Whether moves that would touch are blocked (``block_contacts``): then the figures
+            include ``blocked_moves``, the steps per episode whose move was blocked.
+    """
     episodes = float(totals[0])
     per = 1.0 / episodes if episodes > 0 else math.nan
     stats = {
@@ -26,8 +37,11 @@ def iteration_stats(totals: torch.Tensor, agents: tuple[str, ...], env_steps_per
         "bunches_placed": float(totals[4]) * per,
         "env_steps_per_second": env_steps_per_second,
     }
-    stats["reward"] = {agent: float(totals[5 + i]) * per for i, agent in enumerate(agents)}
-    first_term, T = 5 + len(agents), len(REWARD_TERMS)
+    if blocking:
+        stats["blocked_moves"] = float(totals[5]) * per
+    first_reward = len(EPISODE_COUNTS)
+    stats["reward"] = {agent: float(totals[first_reward + i]) * per for i, agent in enumerate(agents)}
+    first_term, T = first_reward + len(agents), len(REWARD_TERMS)
     stats["reward_terms"] = {
         agent: {term: float(totals[first_term + i * T + t]) * per for t, term in enumerate(REWARD_TERMS)}
         for i, agent in enumerate(agents)

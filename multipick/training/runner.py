@@ -256,12 +256,10 @@ class MultipickRunner(OnPolicyRunner):
                     )  # fmt: skip
                 totals = self.workers.sum(env.episode_totals.pop().to(self.device)).cpu()
                 worlds_stepped = cfg["num_steps_per_env"] * env.num_worlds * self.workers.world_size
-                stats = iteration_stats(totals, env.agents, worlds_stepped / (collect_time + learn_time))
+                blocking = env.env.blocked_move_cost is not None  # then the steps per episode whose move was blocked
+                stats = iteration_stats(totals, env.agents, worlds_stepped / (collect_time + learn_time), blocking)
                 if stats["episodes"] > 0:
                     summary["success_rate"] = stats["success_rate"]
-                blocked_move_cost = env.env.blocked_move_cost
-                if blocked_move_cost:  # moves blocked per episode, all arms: what they cost over what one costs
-                    stats["blocked_moves"] = sum(t["collision"] for t in stats["reward_terms"].values()) / blocked_move_cost
                 if self.logger.writer is not None:
                     self.logger.writer.add_scalar("Perf/env_steps_per_second", stats["env_steps_per_second"], it)
                     self.logger.writer.add_scalar("Train/success_rate", stats["success_rate"], it)

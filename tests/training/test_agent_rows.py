@@ -58,8 +58,8 @@ def test_time_outs_mark_truncated_worlds_and_episode_log_counts_them():
     assert set(f"Reward/picker/{t}" for t in ("goal", "obstacle", "time", "collision", "team", "total")) <= set(log)
     totals = env.episode_totals.pop()
     assert totals[0] == 4 and totals[1] == 0  # four episodes, none a success
-    assert torch.allclose(totals[5], log["Reward/picker/total"].sum().double())
-    assert torch.allclose(totals[6:11], torch.stack([log[f"Reward/picker/{t}"].sum() for t in REWARD_TERMS]).double())
+    assert torch.allclose(totals[6], log["Reward/picker/total"].sum().double())
+    assert torch.allclose(totals[7:12], torch.stack([log[f"Reward/picker/{t}"].sum() for t in REWARD_TERMS]).double())
     assert env.episode_totals.pop().abs().sum() == 0  # cleared
 
 
@@ -68,14 +68,15 @@ def test_episode_log_holds_only_the_worlds_whose_episode_ends():
     done = torch.tensor([True, False, True, False, False])
     values = torch.arange(5, dtype=torch.float32)
     episode = {"done": done, "success": done & (values < 1), "collided": done & (values > 1), "steps": values * 10,
-               "bunches_placed": values, "path_length": values / 10, **{term: values + t for t, term in enumerate(REWARD_TERMS)}}  # fmt: skip
+               "bunches_placed": values, "blocked_moves": values * 2, "path_length": values / 10, **{term: values + t for t, term in enumerate(REWARD_TERMS)}}  # fmt: skip
     log = totals.add({"picker": {"episode": episode}, "collector": {"episode": episode}})
     assert log["Episode/steps"].tolist() == [0.0, 20.0]
     assert log["Episode/success"].tolist() == [1.0, 0.0] and log["Episode/collision"].tolist() == [0.0, 1.0]
     assert log["Episode/collector_path_length"].tolist() == pytest.approx([0.0, 0.2])
     assert log["Reward/picker/total"].tolist() == [sum(range(len(REWARD_TERMS))), sum(2 + t for t in range(len(REWARD_TERMS)))]
     counts = totals.pop()
-    assert counts[:5].tolist() == [2.0, 1.0, 1.0, 20.0, 2.0]  # episodes, successes, collisions, steps, bunches
+    assert counts[:6].tolist() == [2.0, 1.0, 1.0, 20.0, 2.0, 4.0]  # episodes, successes, collisions, steps, bunches, blocked
+    assert log["Episode/blocked_moves"].tolist() == [0.0, 4.0]
 
 
 def test_random_initial_episode_lengths_set_each_worlds_step_count_and_its_time_out():

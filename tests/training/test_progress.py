@@ -5,21 +5,22 @@ import io
 import torch
 
 from multipick.env.vec_env import REWARD_TERMS
+from multipick.training.agent_rows import EPISODE_COUNTS
 from multipick.training.progress import Progress, iteration_stats
 
 AGENTS = ("picker", "collector")
 
 
-def record_of(episodes: int, successes: int, blocked_move_cost: float | None = None) -> dict:
-    """An iteration's record from episode totals: ``episodes`` ended, ``successes`` of them placing every bunch."""
-    totals = torch.zeros(5 + len(AGENTS) * (1 + len(REWARD_TERMS)))
-    totals[:5] = torch.tensor([episodes, successes, 0.0, 600.0 * episodes, 2.5 * episodes])
-    totals[5:7] = torch.tensor([-10.0, -20.0]) * episodes
-    collision = 5 + len(AGENTS) + REWARD_TERMS.index("collision")
-    totals[collision] = -5.0 * 3 * episodes  # three blocked moves of the picker per episode
-    stats = iteration_stats(totals, AGENTS, 1234.0)
-    if blocked_move_cost is not None:
-        stats["blocked_moves"] = sum(t["collision"] for t in stats["reward_terms"].values()) / blocked_move_cost
+def record_of(episodes: int, successes: int, blocking: bool = False) -> dict:
+    """An iteration's record from episode totals: ``episodes`` ended, ``successes`` of them placing every bunch,
+    each with three moves blocked (of which the collision term paid only a ramp's fifth)."""
+    counts = len(EPISODE_COUNTS)
+    totals = torch.zeros(counts + len(AGENTS) * (1 + len(REWARD_TERMS)))
+    totals[:counts] = torch.tensor([episodes, successes, 0.0, 600.0 * episodes, 2.5 * episodes, 3.0 * episodes])
+    totals[counts : counts + 2] = torch.tensor([-10.0, -20.0]) * episodes
+    collision = counts + len(AGENTS) + REWARD_TERMS.index("collision")
+    totals[collision] = -5.0 * 3 * episodes / 5  # the picker's three blocked moves at a fifth of a cost of 5
+    stats = iteration_stats(totals, AGENTS, 1234.0, blocking)
     return {"iteration": 20, "seconds": 60.0, **stats}
 
 
@@ -36,11 +37,15 @@ def test_an_iteration_shows_success_contacts_rewards_and_speed():
 
 
 def test_a_blocking_run_shows_the_moves_blocked_instead_of_collisions():
-    line = line_of(record_of(episodes=2, successes=1, blocked_move_cost=-5.0))
-    assert "blocked   3.0" in line and "collision" not in line
+    record = record_of(episodes=2, successes=1, blocking=True)
+    assert record["blocked_moves"] == 3.0 and record["reward_terms"]["picker"]["collision"] == -3.0
+    assert record["reward"] == {"picker": -10.0, "collector": -20.0}
+    line = line_of(record)
+    assert "blocked   3.0" in line and "collision" not in line  # counted, whatever share of their cost was paid
+    assert "blocked_moves" not in record_of(episodes=2, successes=1)
 
 
 def test_an_iteration_in_which_no_episode_ended_says_so_instead_of_nan():
-    line = line_of(record_of(episodes=0, successes=0, blocked_move_cost=-5.0))
+    line = line_of(record_of(episodes=0, successes=0, blocking=True))
     assert "no episode ended in this iteration" in line and "nan" not in line
     assert "1,234 env-steps/s" in line and "it 20/40" in line

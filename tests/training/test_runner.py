@@ -331,7 +331,7 @@ def test_a_run_blocks_the_training_and_validation_contacts_it_is_told_to(tiny_co
     summary = run_training(tiny_config(block_contacts=-0.5), quiet=True, observer_factory=watch)
     assert seen["train"] == -0.5 and summary["history"][-1]["iteration"] == 2
     assert validations and set(validations) == {-0.5}
-    for record in summary["history"]:  # moves blocked per episode, from what they cost
+    for record in summary["history"]:  # the blocked moves the episodes counted are the ones they paid for
         terms = record["reward_terms"]["picker"]
         assert record["blocked_moves"] == pytest.approx(terms["collision"] / -0.5, nan_ok=True)
         assert record["collision_rate"] == 0.0 or record["episodes"] == 0
