@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from multipick.training.config import ROWS_PER_WORKER
-from runners.train import training_fields
+from multipick.training.config import TrainConfig
+from runners.train import apply_task_defaults, training_fields
 from tasks import make_task
 
 SKIPPED_ITERATIONS = 2
@@ -31,16 +31,22 @@ BENCH_FIELDS = {
 """Training fields the measurement sets itself, which ``--train`` may not change."""
 
 
+def default_training_worlds(task: str) -> int:
+    """The worlds one worker of a plain ``multipick train --task TASK`` steps (its task's training defaults)."""
+    agents = len(make_task(task).config.agents)
+    return apply_task_defaults(TrainConfig(task=task)).worlds_per_worker(agents)
+
+
 def measure_training_run(
     task: str, workers: int, iterations: int, device: str, compile: bool, train: list[str] = (),
-    rows: int = ROWS_PER_WORKER,
+    rows: int | None = None,
 ) -> dict:
     """One ``multipick train`` run of ``iterations`` (besides the skipped ones) on ``workers`` workers
-    sharing ``rows`` training rows (by default those of one worker on its defaults): medians per
+    sharing ``rows`` training rows (None: those of one worker on the task's defaults): medians per
     iteration and agent-steps/s. ``train``: ``FIELD=VALUE`` training fields of the run, checked by
     ``check_train_fields``."""
     agents = len(make_task(task).config.agents)
-    worlds = max(1, rows // agents)
+    worlds = default_training_worlds(task) if rows is None else max(1, rows // agents)
     with tempfile.TemporaryDirectory() as root:
         command = [
             sys.executable, "-m", "runners.cli", "train", "--task", task, "--workers", str(workers),

@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default=None, help=f"task to train (default: {DEFAULTS.task})")
     parser.add_argument("--workers", type=int, default=1, help="rollout worker processes on this machine (default: 1)")
     parser.add_argument(
-        "--envs-per-worker", type=int, default=None, help="worlds per worker (default: 4096 agent rows: 4096 worlds of pick, 2048 of dual)"
+        "--envs-per-worker", type=int, default=None, help="worlds per worker (default: the task's: 4096 worlds of pick, 512 of dual)"
     )
     parser.add_argument("--iterations", type=int, default=None, help="PPO iterations (default: until --minutes)")
     parser.add_argument(

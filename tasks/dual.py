@@ -47,8 +47,8 @@ class DualTask(Task):
 
     config_class = DualConfig
     training_defaults = {
-        "entropy_coef": 0.0, "max_std": 1.0, "learning_epochs": 2, "block_contacts": -20.0, "collision_ramp_iterations": 120,
-        "average_decay": 0.98,
+        "entropy_coef": 0.0, "max_std": 1.0, "learning_epochs": 2, "block_contacts": -20.0, "collision_ramp_iterations": 480,
+        "average_decay": 0.995, "envs_per_worker": 512, "save_interval": 40,
     }  # fmt: skip
     """Bounded action noise and no entropy bonus: without them the learned std of the two
     arms grows past 3 (actions are clipped at ±1, so a larger std costs nothing) and dual never learns.
@@ -66,4 +66,9 @@ class DualTask(Task):
     4 minutes and did 60.8 % alone. The ramp slowed seed 3 (70.4 % after 30 minutes).
     The policy handed on is the running average of the actor's weights (decay 0.98 per update, about
     the last 50 updates): the same 30-minute seed-3 run gave 73.8 % alone with it, where its trained
-    actor swung between 59.5 and 70.4 % over the last 80 iterations."""
+    actor swung between 59.5 and 70.4 % over the last 80 iterations.
+    Each worker steps 512 worlds rather than 2048: a quarter of the rows per update, so four times the
+    updates in the same time. The ramp (480 iterations), the average (decay 0.995) and the validation
+    (every 40 iterations, at each checkpoint) stay where they were in samples. Seed 3, 30 minutes:
+    1781 iterations and 79.1 % alone (82.6 % on a second set of scenes), against 951 and 78.2 % (78.5 %)
+    at 1024 worlds and 525 and 73.8 % (75.2 %) at 2048."""

@@ -39,7 +39,7 @@ class TrainConfig:
     overrides: dict = field(default_factory=dict)
     """Task config fields set by name, as ``make_env`` takes them."""
     envs_per_worker: int | None = None
-    """Worlds each rollout worker steps at once; None: 4096 agent rows (4096 worlds of one agent, 2048 of two)."""
+    """Worlds each rollout worker steps at once; None: 4096 agent rows (4096 worlds of one agent, 2048 of two); dual's training defaults set 512."""
     iterations: int | None = None
     """PPO iterations (collect, then update); None runs until ``minutes`` are spent."""
     minutes: float | None = 15.0

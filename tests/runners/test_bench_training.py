@@ -6,7 +6,11 @@ import os
 import pytest
 
 from multipick.training.config import native_bfloat16
-from runners.bench_training import SKIPPED_ITERATIONS, measure_training_run
+from runners.bench_training import (
+    SKIPPED_ITERATIONS,
+    default_training_worlds,
+    measure_training_run,
+)
 from runners.cli import main
 
 pytestmark = pytest.mark.long
@@ -25,6 +29,19 @@ def test_one_worker_run_reports_collect_update_and_agent_steps():
     expected = worlds / (row["collect_seconds"] + row["update_seconds"])
     assert abs(row["agent_steps_per_s"] - expected) < 0.05 * expected  # one iteration: its own rate
     assert 0 < row["update_share"] < 1 and SKIPPED_ITERATIONS >= 1
+
+
+def test_a_plain_measurement_steps_the_worlds_of_a_plain_multipick_train(tmp_path):
+    import argparse
+
+    from runners.train import add_arguments, build_config
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    for task, agents in (("pick", 1), ("dual", 2)):
+        config = build_config(parser.parse_args(["--task", task, "--log-root", str(tmp_path)]))[0]
+        assert default_training_worlds(task) == config.worlds_per_worker(agents)
+    assert default_training_worlds("pick") == 4096
 
 
 def test_bench_training_table_and_json(tmp_path, capsys, monkeypatch):

@@ -132,8 +132,11 @@ def test_a_task_trains_on_its_own_defaults_unless_told_otherwise(tmp_path):
     assert (pick.entropy_coef, pick.max_std, pick.final_std, pick.std_decay_iterations) == (0.005, 1.0, 0.4, 200)
     assert (pick.replay_failed, dual.replay_failed) == (3, 0)
     assert (pick.block_contacts, dual.block_contacts) == (None, -20.0)
-    assert (pick.collision_ramp_iterations, dual.collision_ramp_iterations) == (0, 120)
-    assert (pick.average_decay, dual.average_decay) == (0.0, 0.98)
+    assert (pick.collision_ramp_iterations, dual.collision_ramp_iterations) == (0, 480)
+    assert (pick.average_decay, dual.average_decay) == (0.0, 0.995)
+    assert (pick.worlds_per_worker(1), dual.worlds_per_worker(2)) == (4096, 512)
+    assert (pick.save_interval, dual.save_interval) == (10, 40)
+    assert config("--task", "dual", "--envs-per-worker", "256").envs_per_worker == 256  # the option wins
     assert pick.learning_epochs == 4  # the project-wide default
     changed = config("--task", "dual", "--train", "final_std=0.5", "--train", "entropy_coef=0.001", "--train", "learning_epochs=3")
     assert (changed.final_std, changed.entropy_coef, changed.max_std, changed.learning_epochs) == (0.5, 0.001, 1.0, 3)
