@@ -83,12 +83,23 @@ def _to_box_frame(vector: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:
     return local.addcmul_(vector[2], rotation[2])
 
 
+def _dot0(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Dot product over dim 0 of component-first vectors, (3, *batch) → (*batch).
+
+    A compiled trace adds the three products: a sum over dim 0 is a reduction, which ends the
+    fused loop and stores its inputs in memory; three products stay in the loop's registers.
+    """
+    if torch.compiler.is_compiling():
+        return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+    return (u * v).sum(0)
+
+
 def _norm0(x: torch.Tensor) -> torch.Tensor:
     """Euclidean norm over dim 0, (3, *batch) → (*batch), with a zero (not NaN) gradient at 0.
 
     (``torch.linalg.vector_norm`` over an outer dim is very slow on CPU.)
     """
-    squared = (x * x).sum(0)
+    squared = _dot0(x, x)
     return squared.clamp_min(torch.finfo(x.dtype).tiny).sqrt() * squared.sign()
 
 
@@ -192,6 +203,8 @@ def _closest_segment_parameter(a: torch.Tensor, b: torch.Tensor, h: torch.Tensor
     Returns:
         The closest parameter t, (*batch).
     """
+    if torch.compiler.is_compiling():
+        return _closest_segment_parameter_traced(a, b, h)
     neg_h = -h
 
     # Breakpoints t = (±h - a) / b, clamped to the segment. Where b_k = 0 they are ±inf (clamped)
@@ -224,6 +237,45 @@ def _closest_segment_parameter(a: torch.Tensor, b: torch.Tensor, h: torch.Tensor
     curvature = excess.sign_().mul_(b).square_().sum(0)  # sum of b_k^2 over the axes outside their slab
     step = slope_mid.div_(curvature.clamp_min_(torch.finfo(curvature.dtype).tiny))
     return middle.sub_(step).clamp_(lower, upper)
+
+
+def _closest_segment_parameter_traced(a: torch.Tensor, b: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    """:func:`_closest_segment_parameter` for a compiled trace: the same steps and values, written
+    per axis and per breakpoint, so that the compiled kernel is one loop over the batch whose
+    temporaries stay in registers. (The stacked form's maxima and sums over the six breakpoints
+    and three axes are reductions, each ending a loop and storing its inputs: 2.4 against 4.7 ms
+    at dual's 4096 worlds on two CPU cores. Eagerly the stacked form is the faster, as it runs
+    fewer, larger operations.)
+    """
+    axes = range(3)
+    slab = [(-h[k], h[k]) for k in axes]
+
+    def excess(t: torch.Tensor, k: int) -> torch.Tensor:  # signed excess of a_k + t b_k over its slab
+        p = a[k] + t * b[k]
+        return p - p.clamp(*slab[k])
+
+    # Breakpoints t = (±h - a) / b, clamped to the segment (NaN where b_k = 0 set to 0)
+    breakpoints = []
+    for k in axes:
+        neg_inv_b = -b[k].reciprocal()
+        breakpoints += [((a[k] + face) * neg_inv_b).nan_to_num(nan=0.0).clamp(0.0, 1.0) for face in (h[k], -h[k])]
+
+    # Bracket: the last breakpoint with f' < 0 (else 0) and the first with f' >= 0 (else 1)
+    lower = upper = None
+    for t in breakpoints:
+        slope = excess(t, 0) * b[0] + excess(t, 1) * b[1] + excess(t, 2) * b[2]
+        shifted = t - 2.0 * (slope.sign() + 1.0).clamp_max(1.0)
+        lower = shifted if lower is None else torch.maximum(lower, shifted)
+        upper = shifted if upper is None else torch.minimum(upper, shifted)
+    lower, upper = lower.clamp_min(0.0), (upper + 2.0).clamp_max(1.0)
+
+    # f' is linear on the bracket: from its value and slope at the middle, step to the root
+    middle = (lower + upper) * 0.5
+    middle_excess = [excess(middle, k) for k in axes]
+    slope_mid = middle_excess[0] * b[0] + middle_excess[1] * b[1] + middle_excess[2] * b[2]
+    curvature = sum((middle_excess[k].sign() * b[k]).square() for k in axes)
+    step = slope_mid / curvature.clamp_min(torch.finfo(curvature.dtype).tiny)
+    return (middle - step).clamp(lower, upper)
 
 
 def segment_obb_distance(
@@ -404,14 +456,14 @@ def segment_segment_distance(
     # Closest parameters (searched without gradient; the distance's gradient stays exact)
     with torch.no_grad():
         tiny = torch.finfo(r.dtype).tiny
-        a = (d1 * d1).sum(0)  # |d1|^2
-        e = (d2 * d2).sum(0)  # |d2|^2
-        b = (d1 * d2).sum(0)
-        c = (d1 * r).sum(0)
-        f = (d2 * r).sum(0)
+        a = _dot0(d1, d1)  # |d1|^2
+        e = _dot0(d2, d2)  # |d2|^2
+        b = _dot0(d1, d2)
+        c = _dot0(d1, r)
+        f = _dot0(d2, r)
         normal = _cross0(d1, d2)  # (3, ...)
-        numerator = (normal * _cross0(d2, r)).sum(0)
-        s = numerator.div_((normal * normal).sum(0).clamp_min_(tiny)).clamp_(0.0, 1.0)
+        numerator = _dot0(normal, _cross0(d2, r))
+        s = numerator.div_(_dot0(normal, normal).clamp_min_(tiny)).clamp_(0.0, 1.0)
         t = torch.addcmul(f, b, s).div_(e.clamp_min(tiny)).clamp_(0.0, 1.0)
         s = torch.addcmul(-c, b, t).div_(a.clamp_min(tiny)).clamp_(0.0, 1.0)
 

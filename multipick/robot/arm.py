@@ -26,6 +26,7 @@ class _FrameStep:
     identity_rotation: bool  # the offset does not rotate
     joint_index: int  # index into q, or -1 for a fixed joint
     axis: torch.Tensor  # (3,) unit joint axis in the joint frame
+    axis_values: tuple[float, float, float]  # the same axis as Python numbers
     axis_is_z: bool  # fast path for joints turning about their own z axis
 
 
@@ -108,6 +109,7 @@ class Arm:
         c, s = math.cos(base_yaw), math.sin(base_yaw)
         self.base_yaw = float(base_yaw)
         self.base_rotation = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], device=self.device)
+        self._base_values = (tuple(self.base_position.tolist()), self.base_rotation.tolist())  # for compiled traces
 
         # Link capsules: consecutive joint origins that can separate, plus the tool capsule
         radii = link_radii if link_radii is not None else (0.02,) * self.n_joints
@@ -188,6 +190,44 @@ class Arm:
                 columns = [x * turn[..., 0:1, j] + y * turn[..., 1:2, j] + z * turn[..., 2:3, j] for j in range(3)]
         points.append(position)
         return torch.stack(points, dim=-2)
+
+    def joint_point_components(self, q: torch.Tensor) -> list[list[torch.Tensor]]:
+        """:meth:`joint_positions` by components, for compiled traces: every joint origin and the tool
+        point, each ``[x, y, z]`` of shape ``(...)`` (the same values, up to float rounding).
+
+        Every operation is elementwise over the leading dims, so a compiled kernel runs one loop
+        over them (at dual's 4096 worlds a loop over the worlds, with vector loads and stores)
+        instead of many short loops over three components.
+        """
+        position, rotation = self._base_values
+        columns = [[rotation[e][k] for e in range(3)] for k in range(3)]  # Python numbers until a joint turns
+        points = []
+        for step in self._steps:
+            position = _combine(position, columns, step.translation)
+            if not step.identity_rotation:
+                columns = [_combine(None, columns, coefficients) for coefficients in step.rotation_columns]
+            if step.joint_index < 0:
+                continue
+            points.append(position)
+            angle = q[..., step.joint_index]
+            c, s = torch.cos(angle), torch.sin(angle)
+            x, y, z = columns
+            if step.axis_is_z:
+                columns = [[c * x[e] + s * y[e] for e in range(3)], [c * y[e] - s * x[e] for e in range(3)], z]
+            else:
+                turn = _axis_angle_entries(step.axis_values, c, s)
+                columns = [[x[e] * turn[0][j] + y[e] * turn[1][j] + z[e] * turn[2][j] for e in range(3)] for j in range(3)]
+        points.append(position)
+        return [[_as_tensor(v, q) for v in point] for point in points]
+
+    def segment_components(self, points: list[list[torch.Tensor]]) -> list[list[list[torch.Tensor]]]:
+        """:meth:`segments_from_points` by components: ``L`` capsules, each ``[start, end]`` of
+        ``[x, y, z]``, from :meth:`joint_point_components`."""
+        tool, before = points[-1], points[-2]
+        direction = [tool[e] - before[e] for e in range(3)]
+        length = (direction[0] * direction[0] + direction[1] * direction[1] + direction[2] * direction[2]).sqrt().clamp_min(1e-9)
+        tool_start = [tool[e] - self.tool_length * (direction[e] / length) for e in range(3)]
+        return [[points[i], points[i + 1]] for i in self._capsule_links] + [[tool_start, tool]]
 
     def joint_positions_reference(self, q: torch.Tensor) -> torch.Tensor:
         """Same as :meth:`joint_positions`, computed by ``pytorch_kinematics`` (slow, for checks)."""
@@ -406,6 +446,7 @@ class Arm:
                     identity_rotation=bool(torch.allclose(matrix[:3, :3], torch.eye(3, device=self.device), atol=1e-12)),
                     joint_index=index,
                     axis=axis,
+                    axis_values=tuple(axis.tolist()),
                     axis_is_z=bool(torch.allclose(axis, torch.tensor([0.0, 0.0, 1.0], device=self.device))),
                 )
             )
@@ -470,6 +511,34 @@ def _add_combination(base, columns, coefficients) -> torch.Tensor:
     if total is None:
         return torch.zeros_like(columns[0])
     return total
+
+
+def _combine(base, columns, coefficients) -> list:
+    """``base + Σ_k coefficients[k] · columns[k]`` of vectors given as ``[x, y, z]`` (tensors or Python
+    numbers), skipping zero coefficients (``base`` may be None)."""
+    total = list(base) if base is not None else [0.0, 0.0, 0.0]
+    for column, weight in zip(columns, coefficients):
+        if weight == 0.0:
+            continue
+        for e in range(3):
+            term = column[e] if weight == 1.0 else (-column[e] if weight == -1.0 else weight * column[e])
+            total[e] = total[e] + term
+    return total
+
+
+def _as_tensor(value, like: torch.Tensor) -> torch.Tensor:
+    """A component as a tensor shaped like ``like`` without its last dim (a Python number is broadcast)."""
+    if isinstance(value, torch.Tensor):
+        return value
+    return torch.full(like.shape[:-1], value, dtype=like.dtype, device=like.device)
+
+
+def _axis_angle_entries(axis: list[float], c: torch.Tensor, s: torch.Tensor) -> list[list[torch.Tensor]]:
+    """The entries ``[i][j]`` of the rotations about a fixed unit ``axis`` by angles of cosines and sines
+    ``c``, ``s`` ``(...)``: ``c I + s [axis]× + (1 - c) axis axisᵀ``."""
+    x, y, z = axis
+    cross = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
+    return [[c * (1.0 if i == j else 0.0) + s * cross[i][j] + (1 - c) * (axis[i] * axis[j]) for j in range(3)] for i in range(3)]
 
 
 def _wrap(angle: torch.Tensor) -> torch.Tensor:

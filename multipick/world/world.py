@@ -40,6 +40,17 @@ DRAW_CHUNK = 128
 ROLES = ("picker", "collector")
 
 
+def worlds_last(x: torch.Tensor) -> torch.Tensor:
+    """``x`` ``(B, ...)`` as a view of a copy laid out worlds last, ``(..., B)``, with the same shape.
+
+    The geometry a step computes (arm points and capsules, obstacle boxes, their distances) is
+    stored this way: a compiled kernel then runs its loops over the worlds, with vector loads of
+    consecutive worlds, rather than over a world's few links or obstacle slots.
+    """
+    return x.movedim(0, -1).contiguous().movedim(-1, 0)
+
+
+
 class World:
     """``B`` worlds with ``A`` arms on one platform, ``N`` bunches and ``K`` obstacle slots each.
 
@@ -104,7 +115,7 @@ class World:
         self.start_q = torch.stack([arm.start_q for arm in self.arms])  # (A, n) home pose of every arm
         self.link_radii = torch.stack([arm.link_radii for arm in self.arms])  # (A, L)
         self.joint_reach = torch.stack([arm.joint_reach for arm in self.arms])  # (A, n) bound of a joint's lever (m)
-        start_points, _ = self._kinematics(self.start_q.unsqueeze(0))
+        start_points, _, _ = self._kinematics(self.start_q.unsqueeze(0))
         self.start_points = start_points[0]  # (A, n + 1, 3) joint points of the home pose
         self.home_tool = self.start_points[:, -1]  # (A, 3)
 
@@ -137,8 +148,10 @@ class World:
         # Arms
         self.episode_start_q = self.start_q.expand(B, A, n).clone()  # (B, A, n) pose each episode starts in
         self.q = self.episode_start_q.clone()  # (B, A, n)
-        self.joint_points = torch.zeros(B, A, n + 1, 3, device=dev)  # every joint origin and the tool point
-        self.link_capsules = torch.zeros(B, A, L, 2, 3, device=dev)  # capsule segments (start, end)
+        # Geometry is stored worlds last (see worlds_last), as the move's kernels leave it
+        self.joint_points = worlds_last(torch.zeros(B, A, n + 1, 3, device=dev))  # every joint origin and the tool point
+        self.link_capsules = worlds_last(torch.zeros(B, A, L, 2, 3, device=dev))  # capsule segments (start, end)
+        self.tool = torch.zeros(B, A, 3, device=dev)  # the tool points (the last joint points), worlds first
 
         # Grapes: stem cutting points, hold points, assigned cells and each arm's pose at its point
         self.stem_point = torch.zeros(B, N, 3, device=dev)
@@ -149,13 +162,13 @@ class World:
 
         # Obstacles
         self.obstacles = Obstacles(
-            centre=torch.zeros(B, K, 3, device=dev),
-            rotation=torch.eye(3, device=dev).expand(B, K, 3, 3).clone(),
-            half_extents=torch.zeros(B, K, 3, device=dev),
-            flexible=torch.zeros(B, K, dtype=torch.bool, device=dev),
-            present=torch.zeros(B, K, dtype=torch.bool, device=dev),
+            centre=worlds_last(torch.zeros(B, K, 3, device=dev)),
+            rotation=worlds_last(torch.eye(3, device=dev).expand(B, K, 3, 3)),
+            half_extents=worlds_last(torch.zeros(B, K, 3, device=dev)),
+            flexible=worlds_last(torch.zeros(B, K, dtype=torch.bool, device=dev)),
+            present=worlds_last(torch.zeros(B, K, dtype=torch.bool, device=dev)),
         )
-        self.obstacle_support = torch.zeros(B, K, 3, device=dev)  # half-widths along world axes
+        self.obstacle_support = worlds_last(torch.zeros(B, K, 3, device=dev))  # half-widths along world axes
         self.next_scenes = NextScenes(B, dev)  # scenes drawn ahead (see reset_idx)
         self.obstacle_limit = K  # obstacle slots that are solid in a new episode (a training curriculum lowers it)
         self.solid: torch.Tensor | None = None  # (B, K) slots that repel and collide; None: all (no episode limited)
@@ -272,8 +285,9 @@ class World:
 
     # What :meth:`_configured` returns, by attribute name
     _GEOMETRY = (
-        "q", "joint_points", "link_capsules", "obstacle_gap", "closest_param", "bunch_gap", "rigid_contact", "clearance"
-    )
+        "q", "joint_points", "link_capsules", "tool", "obstacle_gap", "closest_param", "bunch_gap", "rigid_contact",
+        "clearance",
+    )  # fmt: skip
     # A scene's fields, as :meth:`_draw_scenes` returns them (obstacle fields belong to :attr:`obstacles`)
     _OBSTACLE = ("centre", "rotation", "half_extents", "flexible", "present")
     _SCENE = ("stem_point", "hold_point", "bunch_cell", "goal_q", *_OBSTACLE, *_GEOMETRY)
@@ -354,7 +368,7 @@ class World:
         start_q = self.start_q.expand(m, -1, -1).clone()
         if self.start_holding:
             start_q[:, self.collector] = goal_q[:, 0, self.collector]
-        start_points, start_capsules = self._kinematics(start_q)  # (m, A, n + 1, 3), (m, A, L, 2, 3)
+        start_points, start_capsules, _ = self._kinematics(start_q)  # (m, A, n + 1, 3), (m, A, L, 2, 3)
         targets = torch.stack([stem if role == "picker" else hold for role in self.roles], dim=2)  # (m, N, A, 3)
         keep_targets = [stem, hold]
         keep_capsules = [start_capsules.reshape(m, A * L, 2, 3)]
@@ -533,7 +547,7 @@ class World:
         kinematics, distance, arm_contacts, bunch_contacts = kernels or (
             self._kinematics, self._capsule_obstacle_distance, self._arm_contacts, self._bunch_contacts
         )
-        points, capsules = kinematics(q)
+        points, capsules, tool = kinematics(q)
         gap, param = distance(capsules, centre, rotation, half_extents)
         rigid_contact, clearance = arm_contacts(capsules, gap, soft)
         if self.collector is not None:
@@ -544,7 +558,7 @@ class World:
             clearance = torch.minimum(clearance, bunch_clearance)
         else:
             bunch_gap = torch.full(centre.shape[:2], FAR, device=q.device)
-        return q, points, capsules, gap, param, bunch_gap, rigid_contact, clearance
+        return q, points, capsules, tool, gap, param, bunch_gap, rigid_contact, clearance
 
     def _arm_contacts(self, capsules, gap, soft):
         """Whether each arm touches a rigid obstacle, the deck, the box or another arm, and its least
@@ -641,8 +655,10 @@ class World:
 
     @property
     def tool_point(self) -> torch.Tensor:
-        """Tool points, ``(B, A, 3)``."""
-        return self.joint_points[..., -1, :]
+        """Tool points, ``(B, A, 3)``: the last of :attr:`joint_points`, kept apart and laid out worlds
+        first (eager arithmetic on a view of the worlds-last points runs about ten times slower at
+        4096 worlds)."""
+        return self.tool
 
     # ------------------------------------------------------------------ contacts
     def contacts(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -689,14 +705,21 @@ class World:
     def arm_geometry(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint points ``(m, A, n + 1, 3)`` and link capsule segments ``(m, A, L, 2, 3)`` of the
         configurations ``q`` ``(m, A, n)``, without touching the world's state."""
-        return self._kinematics(q.to(self.device))
+        return self._kinematics(q.to(self.device))[:2]
 
     # ------------------------------------------------------------------ internals
-    def _kinematics(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Joint points ``(m, A, n + 1, 3)`` and capsule segments ``(m, A, L, 2, 3)`` of ``q`` ``(m, A, n)``."""
+    def _kinematics(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Joint points ``(m, A, n + 1, 3)`` and capsule segments ``(m, A, L, 2, 3)`` of ``q`` ``(m, A, n)``,
+        laid out worlds last, and the tool points ``(m, A, 3)``, worlds first."""
+        if torch.compiler.is_compiling():  # by components, stored worlds last as computed (see Arm.joint_point_components)
+            by_arm = [arm.joint_point_components(q[:, i]) for i, arm in enumerate(self.arms)]
+            segments = [arm.segment_components(points) for arm, points in zip(self.arms, by_arm)]
+            points, capsules = _stack_nested(by_arm), _stack_nested(segments)  # (A, n + 1, 3, m), (A, L, 2, 3, m)
+            tool = torch.stack([torch.stack(points[-1], dim=-1) for points in by_arm], dim=1)
+            return points.movedim(-1, 0), capsules.movedim(-1, 0), tool
         points = torch.stack([arm.joint_positions(q[:, i]) for i, arm in enumerate(self.arms)], dim=1)
         capsules = torch.stack([arm.segments_from_points(points[:, i]) for i, arm in enumerate(self.arms)], dim=1)
-        return points, capsules
+        return worlds_last(points), worlds_last(capsules), points[:, :, -1].contiguous()
 
     def _capsule_obstacle_distance(self, capsules, centre, rotation, half_extents):
         """Distances ``(m, A, L, K)`` between capsules ``(m, A, L, 2, 3)`` and boxes ``(m, K, ...)``, with
@@ -717,6 +740,11 @@ class World:
             half_extents.transpose(0, 1),
         )  # (A, L, K, m)
         return gap.permute(3, 0, 1, 2), param.permute(3, 0, 1, 2)
+
+
+def _stack_nested(nested: list | torch.Tensor) -> torch.Tensor:
+    """Nested lists of equally shaped tensors as one tensor, the list levels first."""
+    return torch.stack([_stack_nested(item) for item in nested]) if isinstance(nested, list) else nested
 
 
 # ------------------------------------------------------------------ the contact test of moves

@@ -33,3 +33,13 @@ def test_compiled_step_matches_eager_step():
     for group in ("policy", "critic"):
         assert rows_fused[group].shape == rows_eager[group].shape
         assert torch.allclose(rows_eager[group], rows_fused[group], atol=1e-4)
+
+    # The geometry stays laid out worlds last, as the compiled kernels leave it, so that later steps
+    # and resets compile nothing new
+    world = fused.world
+    for tensor in (world.joint_points, world.link_capsules, world.obstacle_gap, world.obstacles.centre, world.obstacles.rotation):
+        assert tensor.stride(0) == 1
+    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    for _ in range(20):
+        fused.step({agent: torch.rand(B, 4, generator=generator) * 2 - 1 for agent in fused.agents})
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs

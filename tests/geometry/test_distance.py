@@ -322,6 +322,16 @@ def test_distance_functions_compile_without_graph_breaks():
         compiled = torch.compile(function, fullgraph=True, backend="eager")
         want = function(*args)
         got = compiled(*args)
+        if function is segment_obb_distance:
+            # A compiled trace finds the closest parameter by the same steps written per axis; where
+            # several parameters are closest (a segment crossing its box) it may return another one,
+            # at the same distance
+            torch.testing.assert_close(got[0], want[0])
+            point = torch.lerp(start, end, got[1].unsqueeze(-1))
+            torch.testing.assert_close(point_obb_signed_distance(point, centre, rotation, half).clamp_min(0.0), want[0], atol=1e-6, rtol=0)
+            unique = want[0] > 1e-4
+            torch.testing.assert_close(got[1][unique], want[1][unique], atol=1e-4, rtol=0)
+            continue
         for g, w in zip(got if isinstance(got, tuple) else (got,), want if isinstance(want, tuple) else (want,)):
             torch.testing.assert_close(g, w)
 

@@ -53,6 +53,31 @@ def test_any_urdf_arm_matches_pytorch_kinematics(tmp_path):
 
 
 @pytest.mark.parametrize("which", ["paper", "other"])
+def test_kinematics_by_components_matches_pytorch_kinematics_when_compiled(which, tmp_path):
+    """The components form (what compiled steps run) traces without a break and gives the points
+    and capsules of the tensor form and of pytorch_kinematics."""
+    if which == "paper":
+        arm = Arm.paper()
+    else:  # joints about y and about a slanted axis, a turned base: every branch of the components form
+        path = tmp_path / "other.urdf"
+        path.write_text(OTHER_URDF)
+        arm = Arm.from_urdf(path, tool_link="hand", base_position=(0.1, -0.2, 0.3), base_yaw=0.5, tool_length=0.3)
+    generator = torch.Generator().manual_seed(1)
+    q = arm.joint_lower + torch.rand(256, arm.n_joints, generator=generator) * (arm.joint_upper - arm.joint_lower)
+
+    def by_components(q):
+        points = arm.joint_point_components(q)
+        capsules = arm.segment_components(points)
+        stack = lambda vectors: torch.stack([torch.stack(v, dim=-1) for v in vectors], dim=-2)  # noqa: E731
+        return stack(points), torch.stack([stack(capsule) for capsule in capsules], dim=-3)
+
+    points, capsules = torch.compile(by_components, fullgraph=True, backend="eager")(q)
+    assert points.shape == (256, arm.n_joints + 1, 3) and capsules.shape == (256, arm.n_capsules, 2, 3)
+    assert (points - arm.joint_positions_reference(q)).abs().max() < 1e-5
+    assert (capsules - arm.link_segments(q)).abs().max() < 1e-5
+
+
+@pytest.mark.parametrize("which", ["paper", "other"])
 def test_no_capsule_point_moves_farther_than_the_joint_reach_allows(which, tmp_path):
     if which == "paper":
         arm = Arm.paper()
