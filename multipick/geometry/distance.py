@@ -240,12 +240,15 @@ def _closest_segment_parameter(a: torch.Tensor, b: torch.Tensor, h: torch.Tensor
 
 
 def _closest_segment_parameter_traced(a: torch.Tensor, b: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-    """:func:`_closest_segment_parameter` for a compiled trace: the same steps and values, written
-    per axis and per breakpoint, so that the compiled kernel is one loop over the batch whose
-    temporaries stay in registers. (The stacked form's maxima and sums over the six breakpoints
-    and three axes are reductions, each ending a loop and storing its inputs: 2.4 against 4.7 ms
-    at dual's 4096 worlds on two CPU cores. Eagerly the stacked form is the faster, as it runs
-    fewer, larger operations.)
+    """:func:`_closest_segment_parameter` for a compiled trace: the same steps, written per axis and
+    per breakpoint, so that the compiled kernel is one loop over the batch whose temporaries stay
+    in registers. (The stacked form's maxima and sums over the six breakpoints and three axes are
+    reductions, each ending a loop and storing its inputs: 2.4 against 4.7 ms for dual's 4096
+    worlds' capsule–box pairs on two CPU cores, measured alone. Eagerly the stacked form is the
+    faster, as it runs fewer, larger operations.)
+
+    The values agree up to rounding; on a plateau of the distance (a segment crossing its box)
+    rounding may select another of the equally close parameters.
     """
     axes = range(3)
     slab = [(-h[k], h[k]) for k in axes]

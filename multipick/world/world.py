@@ -50,7 +50,6 @@ def worlds_last(x: torch.Tensor) -> torch.Tensor:
     return x.movedim(0, -1).contiguous().movedim(-1, 0)
 
 
-
 class World:
     """``B`` worlds with ``A`` arms on one platform, ``N`` bunches and ``K`` obstacle slots each.
 
