@@ -147,10 +147,12 @@ class World:
         # Arms
         self.episode_start_q = self.start_q.expand(B, A, n).clone()  # (B, A, n) pose each episode starts in
         self.q = self.episode_start_q.clone()  # (B, A, n)
-        # Geometry is stored worlds last (see worlds_last), as the move's kernels leave it
+        # Geometry is stored worlds last (see worlds_last), as the compiled move kernels leave it
         self.joint_points = worlds_last(torch.zeros(B, A, n + 1, 3, device=dev))  # every joint origin and the tool point
         self.link_capsules = worlds_last(torch.zeros(B, A, L, 2, 3, device=dev))  # capsule segments (start, end)
-        self.tool = torch.zeros(B, A, 3, device=dev)  # the tool points (the last joint points), worlds first
+        # Tool points (B, A, 3), the last joint points kept apart worlds first: eager arithmetic on a
+        # view of the worlds-last points runs about ten times slower at 4096 worlds
+        self.tool_point = torch.zeros(B, A, 3, device=dev)
 
         # Grapes: stem cutting points, hold points, assigned cells and each arm's pose at its point
         self.stem_point = torch.zeros(B, N, 3, device=dev)
@@ -284,7 +286,7 @@ class World:
 
     # What :meth:`_configured` returns, by attribute name
     _GEOMETRY = (
-        "q", "joint_points", "link_capsules", "tool", "obstacle_gap", "closest_param", "bunch_gap", "rigid_contact",
+        "q", "joint_points", "link_capsules", "tool_point", "obstacle_gap", "closest_param", "bunch_gap", "rigid_contact",
         "clearance",
     )  # fmt: skip
     # A scene's fields, as :meth:`_draw_scenes` returns them (obstacle fields belong to :attr:`obstacles`)
@@ -652,13 +654,6 @@ class World:
                 gaps[j] = torch.minimum(gaps[j], gap)
         return torch.stack(gaps)
 
-    @property
-    def tool_point(self) -> torch.Tensor:
-        """Tool points, ``(B, A, 3)``: the last of :attr:`joint_points`, kept apart and laid out worlds
-        first (eager arithmetic on a view of the worlds-last points runs about ten times slower at
-        4096 worlds)."""
-        return self.tool
-
     # ------------------------------------------------------------------ contacts
     def contacts(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Terminal contacts and flexible penetration of every arm after the last move.
@@ -708,8 +703,9 @@ class World:
 
     # ------------------------------------------------------------------ internals
     def _kinematics(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Joint points ``(m, A, n + 1, 3)`` and capsule segments ``(m, A, L, 2, 3)`` of ``q`` ``(m, A, n)``,
-        laid out worlds last, and the tool points ``(m, A, 3)``, worlds first."""
+        """Joint points ``(m, A, n + 1, 3)``, capsule segments ``(m, A, L, 2, 3)`` and tool points ``(m, A, 3)``
+        of ``q`` ``(m, A, n)``; a compiled trace lays the points and capsules out worlds last (the
+        world's storage), eager code worlds first (what eager arithmetic reads fastest)."""
         if torch.compiler.is_compiling():  # by components, stored worlds last as computed (see Arm.joint_point_components)
             by_arm = [arm.joint_point_components(q[:, i]) for i, arm in enumerate(self.arms)]
             segments = [arm.segment_components(points) for arm, points in zip(self.arms, by_arm)]
@@ -718,7 +714,7 @@ class World:
             return points.movedim(-1, 0), capsules.movedim(-1, 0), tool
         points = torch.stack([arm.joint_positions(q[:, i]) for i, arm in enumerate(self.arms)], dim=1)
         capsules = torch.stack([arm.segments_from_points(points[:, i]) for i, arm in enumerate(self.arms)], dim=1)
-        return worlds_last(points), worlds_last(capsules), points[:, :, -1].contiguous()
+        return points, capsules, points[:, :, -1].contiguous()
 
     def _capsule_obstacle_distance(self, capsules, centre, rotation, half_extents):
         """Distances ``(m, A, L, K)`` between capsules ``(m, A, L, 2, 3)`` and boxes ``(m, K, ...)``, with
