@@ -85,6 +85,7 @@ class VecEnv:
         self.episode_contacts = torch.zeros(B, dtype=torch.int64, device=dev)  # (B,) contacts forgiven this episode
         self.episode_blocked = torch.zeros(B, dtype=torch.int64, device=dev)  # (B,) moves blocked this episode
         self.blocked_move_cost: float | None = None  # what a move that would touch costs when it is blocked (see block_contacts)
+        self.blocked_move_margin = 0.0  # gap (m) to the rigid obstacles a move may not close further (see block_contacts)
         self.task.reset_idx(self.world, torch.arange(B, device=dev))
         self.targets = self._task_targets(self.world)  # (B, A, 3) each agent's current target
         self._restart_targets(torch.ones(B, A, dtype=torch.bool, device=dev))
@@ -173,7 +174,7 @@ class VecEnv:
         self.contacts_forgiven = int(times)
         self.episode_contacts.zero_()
 
-    def block_contacts(self, cost: float | None) -> None:
+    def block_contacts(self, cost: float | None, margin: float = 0.0) -> None:
         """From now on a move that would touch something is not made, as behind a safety shield that
         lets the arms stand still: the arms of that world stand where they stood (which touched
         nothing), each arm that would have touched pays ``cost`` (≤ 0) instead of ``k_obs``, scaled
@@ -183,14 +184,24 @@ class VecEnv:
         shield (``--planner policy+shield``). None (the default) ends an episode at its first
         contact, as every evaluation does.
 
+        With a ``margin`` (m) > 0 a move that leaves an arm (or the bunch it carries) nearer than
+        ``margin`` to a rigid obstacle, and nearer than it stood, is blocked too and costs the same:
+        training against obstacles grown by the margin, where an arm that starts inside it may still
+        move away. Contacts, and so evaluation, are unchanged.
+
         Raises:
-            ValueError: for a positive ``cost``, or while contacts are forgiven.
+            ValueError: for a positive ``cost``, a margin outside [0, 0.05] or without a cost, or
+                while contacts are forgiven.
         """
         if cost is not None:
             check_range("block_contacts", cost, high=0.0)
             if self.contacts_forgiven:
                 raise ValueError("block_contacts and forgive_contacts exclude each other: a blocked move never ends an episode")
+        check_range("block_margin", margin, 0.0, 0.05)
+        if margin and cost is None:
+            raise ValueError(f"block_margin={margin} needs block_contacts: the margin blocks moves as a contact would")
         self.blocked_move_cost = None if cost is None else float(cost)
+        self.blocked_move_margin = float(margin)
 
     def scale_collisions(self, share: float, restart: bool = False) -> None:
         """A contact in the episodes that start from now on pays ``share`` × ``k_obs``, and a blocked
@@ -266,8 +277,9 @@ class VecEnv:
         capsules_before = world.link_capsules
         param_before = world.closest_param
         tool_before = world.tool_point
+        obstacle_before = world.obstacle_clearance() if self.blocked_move_margin else None  # (B, A) or None
         world.move(action)
-        blocked = self._block(geometry_before) if self.blocked_move_cost is not None else None  # (B, A) or None
+        blocked = self._block(geometry_before, obstacle_before) if self.blocked_move_cost is not None else None  # (B, A) or None
         self.steps += 1
         self.path_length += (world.tool_point - tool_before).norm(dim=-1)
 
@@ -333,11 +345,15 @@ class VecEnv:
         truncations = {agent: truncated for agent in self.agents}
         return observations, rewards, terminations, truncations, self._infos(step_terms, episode)
 
-    def _block(self, geometry_before: tuple) -> torch.Tensor:
-        """Undoes the move of every world where an arm now touches something (see
-        :meth:`block_contacts`), before anything else of the step sees it; returns which arms
-        would have touched, ``(B, A)``."""
+    def _block(self, geometry_before: tuple, obstacle_before: torch.Tensor | None) -> torch.Tensor:
+        """Undoes the move of every world where an arm now touches something, or came nearer a rigid
+        obstacle inside the margin (``obstacle_before``: each arm's gap to them before the move, see
+        :meth:`block_contacts`), before anything else of the step sees it; returns which arms would
+        have touched, ``(B, A)``."""
         touching = self.world.contacts()[0].clone()  # (B, A); undoing the move rewrites the world's own
+        if obstacle_before is not None:
+            after = self.world.obstacle_clearance()  # (B, A)
+            touching |= (after < self.blocked_move_margin) & (after < obstacle_before)
         ids = touching.any(dim=-1).nonzero().squeeze(-1)
         if ids.numel() > 0:
             self.world.undo_move(ids, geometry_before)

@@ -38,6 +38,8 @@ class RecordedEpisode:
     """Share of ``k_obs`` a contact of the episode paid under a training ramp (1: all of it)."""
     blocked_move_cost: float | None
     """What a move that would touch cost when training blocked such moves (``VecEnv.block_contacts``; None: not blocked)."""
+    blocked_move_margin: float
+    """Gap (m) to the rigid obstacles inside which training blocked a move that came nearer (``VecEnv.block_contacts``; 0: none)."""
     joint_points: np.ndarray
     """``(T + 1, A, n + 1, 3)`` every joint origin and the tool point."""
     link_capsules: np.ndarray
@@ -196,6 +198,7 @@ class EpisodeRecorder:
             "contacts_forgiven": env.contacts_forgiven,
             "collision_share": float(env.episode_collision_share[world]),
             "blocked_move_cost": env.blocked_move_cost,
+            "blocked_move_margin": env.blocked_move_margin,
             "stem_point": w.stem_point[world].cpu().numpy(),
             "hold_point": w.hold_point[world].cpu().numpy(),
             "cell_point": w.cell_point[w.bunch_cell[world]].cpu().numpy() if w.collector is not None else np.zeros((N, 3), np.float32),

@@ -55,6 +55,8 @@ class EpisodeRecord:
     """Share of ``k_obs`` its contacts paid under a training ramp (1: all of it)."""
     blocked_move_cost: float | None
     """What a blocked move cost when training blocked moves that would touch (None: not blocked)."""
+    blocked_move_margin: float
+    """Gap (m) to the rigid obstacles inside which training blocked a move that came nearer (0: none)."""
     first_step: int
     """``step`` value of its frame 0."""
     reward_terms: np.ndarray
@@ -226,6 +228,7 @@ def _episode(path: Path, table, columns: list[str], root: str, number: int, row,
     forgiven = row.get(f"{root}/episode:contacts_forgiven")
     share = row.get(f"{root}/episode:collision_share")
     blocked = row.get(f"{root}/episode:blocked_move_cost")
+    margin = row.get(f"{root}/episode:blocked_move_margin")
     return EpisodeRecord(
         file=path, root=root, number=number, source=source, world=int(_value(row[f"{root}/episode:world"])),
         world_seed=int(_value(row[f"{root}/episode:world_seed"])),
@@ -235,6 +238,7 @@ def _episode(path: Path, table, columns: list[str], root: str, number: int, row,
         contacts_forgiven=0 if forgiven is None or _missing(forgiven) else int(_value(forgiven)),
         collision_share=1.0 if share is None or _missing(share) else float(_value(share)),
         blocked_move_cost=None if blocked is None or _missing(blocked) else float(_value(blocked)),
+        blocked_move_margin=0.0 if margin is None or _missing(margin) else float(_value(margin)),
         first_step=first, reward_terms=terms, actions=np.stack(actions, axis=1), result=result,
     )  # fmt: skip
 

@@ -51,18 +51,19 @@ def verify_episodes(
     for episode in episodes:
         source = episode.source
         compiled = bool(source.get("compiled", False)) if compile is None else compile
-        rules = (episode.obstacle_limit, episode.contacts_forgiven, episode.collision_share, episode.blocked_move_cost)  # a training run's own
+        rules = (episode.obstacle_limit, episode.contacts_forgiven, episode.collision_share, episode.blocked_move_cost,
+                 episode.blocked_move_margin)  # a training run's own
         key = (source["task"], json.dumps(source.get("overrides", {}), sort_keys=True), compiled, rules)
         groups.setdefault(key, []).append(episode)
     mismatches = []
-    for (task, overrides, compiled, (obstacle_limit, forgiven, share, blocked)), members in groups.items():
+    for (task, overrides, compiled, (obstacle_limit, forgiven, share, blocked, margin)), members in groups.items():
         for start in range(0, len(members), batch):
             chunk = members[start : start + batch]
             env = make_env(task, len(chunk), compiled, **json.loads(overrides))
             if obstacle_limit is not None:  # the solid slots the training curriculum gave it
                 env.world.limit_obstacles(obstacle_limit)
             env.forgive_contacts(forgiven)
-            env.block_contacts(blocked)
+            env.block_contacts(blocked, margin)
             env.scale_collisions(share)
             mismatches.extend(_replay(env, chunk, atol))
     return mismatches

@@ -117,6 +117,8 @@ class RecordingWriter:
             meta["collision_share"] = episode.collision_share
         if episode.blocked_move_cost is not None:
             meta["blocked_move_cost"] = episode.blocked_move_cost
+        if episode.blocked_move_margin:
+            meta["blocked_move_margin"] = episode.blocked_move_margin
         if episode.iteration is not None:
             meta["iteration"] = episode.iteration
             self.stream.set_time(ITERATION, sequence=episode.iteration)

@@ -106,6 +106,8 @@ class TrainConfig:
     """Start every world at a random step of its first episode (rsl-rl's ``init_at_random_ep_len``): the first episodes end early at random, so the batch's time-outs spread over the iterations instead of all coming at ``max_steps``."""
     block_contacts: float | None = None
     """Train as behind a safety shield: a move that would touch something is not made (the arms stand still), the arm pays this (≤ 0) instead of ``k_obs`` and the episode goes on; evaluate with ``--planner policy+shield``. None: a contact ends the episode."""
+    block_margin: float = 0.0
+    """With ``block_contacts``: a training move that leaves an arm (or its carried bunch) nearer than this (m) to a rigid obstacle, and nearer than it stood, is blocked too, at the same cost (the obstacles grown in training only; validation and evaluation count contacts alone); 0: off."""
     imitate_shield: float = 0.0
     """Weight of the shield imitation (``ShieldImitation``): the mean move is tested at every rollout step and, where it would touch, the closest safe move becomes its target, fitted after each update; 0: off."""
     imitation_candidates: int = 32
@@ -158,6 +160,9 @@ class TrainConfig:
                     "block_contacts and forgive_contacts exclude each other: a blocked move never ends an episode "
                     "(dual blocks by default; block_contacts=None forgives instead)"
                 )
+        check_range("block_margin", self.block_margin, 0.0, 0.05)
+        if self.block_margin and self.block_contacts is None:
+            raise ValueError(f"block_margin={self.block_margin} needs block_contacts: the margin blocks moves as a contact would")
         check_range("imitate_shield", self.imitate_shield, 0.0)
         check_range("imitation_candidates", self.imitation_candidates, 0)
         check_range("imitation_from_success", self.imitation_from_success, 0.0, 1.0)

@@ -72,7 +72,7 @@ def run_training(
     replay_schedule = config.replay_schedule()
     vec.replay_failed_scenes(config.replay_failed if replay_schedule is None else replay_schedule.replays)
     vec.forgive_contacts(config.forgive_contacts)
-    vec.block_contacts(config.block_contacts)
+    vec.block_contacts(config.block_contacts, config.block_margin)
     env = AgentRowsEnv(vec)
     train_cfg = config.rsl_rl(device)
     if config.policy == "per-role":

@@ -573,10 +573,7 @@ class World:
 
         The fixture and arm–arm gaps are computed worlds last (see :meth:`_capsule_obstacle_distance`).
         """
-        if gap.shape[-1] > 0:
-            rigid = gap.masked_fill(soft[:, None, None, :], FAR).flatten(2).amin(dim=-1)  # (m, A)
-        else:  # no obstacle slot
-            rigid = torch.full(gap.shape[:2], FAR, device=gap.device)
+        rigid = _rigid_gaps(gap, soft)  # (m, A)
         links = capsules.permute(1, 2, 0, 3, 4)  # (A, L, m, 2, 3)
         fixture = capsule_fixture_gap(links, self.link_radii[:, :, None], self.scene, self.box).amin(dim=1)  # (A, m)
         arm = self._arm_gaps(links).T if self.num_arms > 1 else torch.full_like(rigid, FAR)
@@ -596,6 +593,17 @@ class World:
             )
             kinds["carried bunch"] = bunch
         return kinds
+
+    def obstacle_clearance(self) -> torch.Tensor:
+        """Each arm's least gap to a rigid obstacle after the last move, the collector's counting
+        the bunch it carries: ``(B, A)`` (m; ``FAR`` with no obstacle near, negative when touching).
+        The deck, the box and the other arm are not counted."""
+        soft = self._soft(self.obstacles.flexible, self.solid)  # (B, K)
+        gap = _rigid_gaps(self.obstacle_gap, soft)  # (B, A)
+        if self.collector is not None and soft.shape[-1] > 0:  # the carried bunch's gaps are FAR when nothing is carried
+            bunch = self.bunch_gap.masked_fill(soft, FAR).amin(dim=-1)  # (B,)
+            gap[:, self.collector] = torch.minimum(gap[:, self.collector], bunch)
+        return gap
 
     def _bunch_contacts(self, points, capsules, centre, rotation, half_extents, soft, carrying):
         """The carried bunch's obstacle distances ``(m, K)`` (``FAR`` when nothing is carried), whether
@@ -735,6 +743,14 @@ class World:
             half_extents.transpose(0, 1),
         )  # (A, L, K, m)
         return gap.permute(3, 0, 1, 2), param.permute(3, 0, 1, 2)
+
+
+def _rigid_gaps(gap: torch.Tensor, soft: torch.Tensor) -> torch.Tensor:
+    """Each arm's least gap to an obstacle that is not ``soft`` ``(m, K)``, from the per-link gaps
+    ``gap`` ``(m, A, L, K)``: ``(m, A)`` (``FAR`` with no obstacle slot)."""
+    if gap.shape[-1] == 0:
+        return torch.full(gap.shape[:2], FAR, device=gap.device)
+    return gap.masked_fill(soft[:, None, None, :], FAR).flatten(2).amin(dim=-1)
 
 
 def _stack_nested(nested: list | torch.Tensor) -> torch.Tensor:

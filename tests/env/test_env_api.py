@@ -271,6 +271,36 @@ def test_a_blocked_move_is_not_made_costs_the_arm_that_would_touch_and_the_episo
         assert bool(terminations["picker"][touched].all())
 
 
+def test_a_margin_blocks_the_moves_that_come_nearer_an_obstacle_inside_it_and_no_others():
+    margin = 0.01
+    env = multipick.make_vec_env("dual", num_envs=64, seed=5, max_steps=120)
+    env.block_contacts(-0.5, margin)
+    direction = {agent: torch.rand(64, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1 for agent in env.agents}
+    inside = 0
+    for _ in range(120):
+        before = env.world.obstacle_clearance()  # (B, A)
+        q_before = env.world.q.clone()
+        moves = torch.stack([direction[a] for a in env.agents], dim=1)
+        would_touch = env.world.contact_if_moved(moves[:, None])[:, 0]  # (B, A)
+        _, _, terminations, truncations, infos = env.step(direction)
+        cost = torch.stack([infos[agent]["reward_terms"]["collision"] for agent in env.agents], dim=1)  # (B, A)
+        ended = terminations["picker"] | truncations["picker"]
+        paid = cost == -0.5  # (B, A) the arms whose move was blocked
+        assert bool(paid[would_touch].all())  # every contact is still blocked
+        stopped = paid.any(dim=-1) & ~ended
+        assert torch.equal(env.world.q[stopped], q_before[stopped])
+        made = ~paid.any(dim=-1) & ~ended  # moves made: none ends nearer than the margin and nearer than it stood
+        after = env.world.obstacle_clearance()
+        assert not bool(((after < margin) & (after < before))[made].any())
+        assert not bool(env.world.rigid_contact.any())
+        inside += int((paid & ~would_touch).sum())
+    assert inside > 10  # moves blocked by the margin alone
+    with pytest.raises(ValueError, match="block_margin=0.01 needs block_contacts"):
+        env.block_contacts(None, 0.01)
+    with pytest.raises(ValueError, match="block_margin"):
+        env.block_contacts(-0.5, 0.2)
+
+
 def test_a_blocked_move_pays_the_collision_share_of_its_episode():
     env = multipick.make_vec_env("dual", num_envs=64, seed=5, max_steps=120)
     env.block_contacts(-0.5)

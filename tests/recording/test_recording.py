@@ -167,6 +167,17 @@ def test_an_episode_recorded_with_blocked_moves_re_simulates_with_them(tmp_path)
     assert verify_episodes(episodes, make_env)
 
 
+def test_an_episode_recorded_with_a_blocking_margin_re_simulates_with_it(tmp_path):
+    env = multipick.make_vec_env("pick", num_envs=16, seed=5, max_steps=80)
+    env.block_contacts(-0.5, 0.02)  # as a training run with block_margin does
+    episodes = record_pushing_episodes(tmp_path / "margin.rrd", env, 80)
+    assert [(episode.blocked_move_cost, episode.blocked_move_margin) for episode in episodes] == [(-0.5, 0.02)] * 16
+    assert verify_episodes(episodes, make_env) == []
+    for episode in episodes:  # re-simulated without the margin, they differ
+        episode.blocked_move_margin = 0.0
+    assert verify_episodes(episodes, make_env)
+
+
 @pytest.mark.parametrize("limit", [None, 1])
 def test_the_harmless_obstacles_of_a_curriculum_episode_are_drawn_apart(limit):
     env = multipick.make_vec_env("dual", num_envs=4, seed=4, max_steps=20)

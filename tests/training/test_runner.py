@@ -341,6 +341,26 @@ def test_a_run_blocks_the_training_and_validation_contacts_it_is_told_to(tiny_co
         run_training(tiny_config(block_contacts=-1.0, forgive_contacts=2, run_name="both"), quiet=True)
 
 
+def test_a_run_blocks_inside_its_margin_in_training_only(tiny_config, monkeypatch):
+    seen, validations = {}, []
+    run_validation = Validation.run
+
+    def watched_run(self, actor, agents):  # validation counts contacts alone
+        summary = run_validation(self, actor, agents)
+        validations.append(self._env.blocked_move_margin)
+        return summary
+
+    monkeypatch.setattr(Validation, "run", watched_run)
+    watch = lambda config, vec, rank, run_dir, first: SettingWatcher(vec, "blocked_move_margin", seen)  # noqa: E731
+    summary = run_training(tiny_config(block_contacts=-0.5, block_margin=0.01), quiet=True, observer_factory=watch)
+    assert seen["train"] == 0.01 and summary["history"][-1]["iteration"] == 2
+    assert validations and set(validations) == {0.0}
+    with pytest.raises(ValueError, match="block_margin=0.01 needs block_contacts"):
+        run_training(tiny_config(block_margin=0.01, run_name="alone"), quiet=True)
+    with pytest.raises(ValueError, match="block_margin=0.5 is out of range"):
+        run_training(tiny_config(block_contacts=-0.5, block_margin=0.5, run_name="wide"), quiet=True)
+
+
 def test_a_run_ramps_what_a_training_contact_costs(tiny_config):
     shares = []
 
