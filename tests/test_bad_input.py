@@ -84,6 +84,8 @@ def test_out_of_range_actions_are_clipped():
         (["train", "--set", "tol=0"], "tol=0.0 is out of range"),
         (["train", "--train", "mixed_precision=false"], "mixed_precision='false' must be True or False"),
         (["train", "--train", "final_std=low"], "final_std='low' must be a number"),
+        (["train", "--task", "pick", "--train", "block_margin=0.01"], "block_margin=0.01 needs block_contacts"),
+        (["train", "--train", "block_margin=0.2"], "block_margin=0.2 is out of range"),
         (["train", "--workers", "0"], "--workers=0 must be >= 1"),
         (["evaluate", "--checkpoint", "nowhere.pt"], "checkpoint 'nowhere.pt' does not exist"),
         (["replay", "nowhere.rrd", "--summary"], "no recording at nowhere.rrd"),
