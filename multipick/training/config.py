@@ -18,6 +18,12 @@ VALIDATION_ROWS = 2048
 """Default (scene, agent) rows of the validation at every checkpoint: enough scenes to tell 98.5 % from 99 %."""
 POLICIES = ("shared", "per-role")
 """One policy for every agent (with a role input), or one policy network per role."""
+ACTION_DISTRIBUTIONS = {
+    "gaussian": "GaussianDistribution",
+    "gaussian-per-state": "multipick.training.distributions:StateGaussianDistribution",
+    "beta": "BetaDistribution",
+}
+"""The actions' distributions, by name, and the rsl-rl class of each."""
 
 
 def native_bfloat16(device: str) -> bool:
@@ -60,6 +66,8 @@ class TrainConfig:
     """Hidden layer sizes of the actor and of the critic."""
     activation: str = "elu"
     """Activation of the hidden layers."""
+    action_distribution: str = "gaussian"
+    """The actions' distribution: 'gaussian' (one learned std per joint), 'gaussian-per-state' (the std a second output of the actor, softly bounded by ``max_std``, so the noise can differ from state to state), 'beta' (a Beta on [-1, 1] from the actor: never clipped, its spread bounded by its shape)."""
     init_std: float = 1.0
     """Initial standard deviation of the Gaussian actions (actions span [-1, 1])."""
     max_std: float | None = None
@@ -175,6 +183,12 @@ class TrainConfig:
         check_range("record_every", self.record_every, 0)
         check_range("record_worlds", self.record_worlds, 1)
         check_range("learning_rate", self.learning_rate, 0.0, open_low=True)
+        check_choice("action_distribution", self.action_distribution, tuple(ACTION_DISTRIBUTIONS))
+        if self.action_distribution == "beta" and self.max_std is not None:
+            raise ValueError(
+                f"max_std={self.max_std} bounds a Gaussian's std and action_distribution=beta has none "
+                "(its spread is bounded by its shape); give max_std=None with it"
+            )
         check_range("init_std", self.init_std, 0.0, open_low=True)
         if self.max_std is not None:
             check_range("max_std", self.max_std, self.init_std)
@@ -250,10 +264,7 @@ class TrainConfig:
             "actor": {
                 "class_name": model,
                 **common,
-                "distribution_cfg": {
-                    "class_name": "GaussianDistribution", "init_std": self.init_std, "std_type": "log",
-                    **({} if self.max_std is None else {"std_range": (1e-6, self.max_std)}),
-                },  # fmt: skip
+                "distribution_cfg": self.distribution_cfg(),
             },
             "critic": {"class_name": model, **common},
             "algorithm": {
@@ -275,6 +286,14 @@ class TrainConfig:
             "check_for_nan": True,
             "logger": "tensorboard",
         }
+
+    def distribution_cfg(self) -> dict:
+        """The ``distribution_cfg`` of rsl-rl's actor model for ``action_distribution``."""
+        class_name = ACTION_DISTRIBUTIONS[self.action_distribution]
+        if self.action_distribution == "beta":
+            return {"class_name": class_name}
+        bound = {} if self.max_std is None else {"std_range": (1e-6, self.max_std)}
+        return {"class_name": class_name, "init_std": self.init_std, "std_type": "log", **bound}
 
     def as_dict(self) -> dict:
         """Plain values, as written to the run's ``config.json``."""

@@ -102,8 +102,8 @@ class RoleNetworks(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         obs, role = x[:, : self.input_dim], x[:, self.input_dim :]  # (N, D), (N, R)
-        outputs = torch.stack([network(obs) for network in self.networks], dim=1)  # (N, R, out)
-        return (outputs * role.unsqueeze(-1)).sum(dim=1)
+        outputs = torch.stack([network(obs) for network in self.networks], dim=1)  # (N, R, *out)
+        return (outputs * role.view(role.shape + (1,) * (outputs.dim() - 2))).sum(dim=1)
 
 
 class PerRoleMLPModel(MultipickMLPModel):

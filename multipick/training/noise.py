@@ -36,21 +36,23 @@ class ActionNoiseBound:
         return self.max_std + share * (self.final_std - self.max_std)
 
     def apply(self, distribution, iteration: int) -> float:
-        """Sets the bound of rsl-rl's ``GaussianDistribution`` ``distribution`` for ``iteration`` and
-        projects its learned std into it; returns the bound.
+        """Sets the bound of rsl-rl's Gaussian ``distribution`` for ``iteration`` and projects its
+        learned std into it; returns the bound. A std computed per state by the actor
+        (``HeteroscedasticGaussianDistribution``) is clamped into the bound when the distribution is
+        built; there is no parameter to project.
 
         Raises:
-            ValueError: for a distribution without a learned std rsl-rl's way (``std_param`` or ``log_std_param``).
+            ValueError: for a distribution without a Gaussian std (a ``std_type``), such as the Beta.
         """
         std_type = getattr(distribution, "std_type", None)
         if std_type not in ("log", "scalar"):
-            raise ValueError(f"{type(distribution).__name__} has no learned std to bound; allowed: rsl-rl's GaussianDistribution")
+            raise ValueError(f"{type(distribution).__name__} has no learned std to bound; allowed: rsl-rl's Gaussian distributions")
         bound = self.at(iteration)
         distribution.std_range[1] = bound
         distribution.log_std_range[1] = math.log(bound)
         with torch.no_grad():
-            if std_type == "log":
+            if hasattr(distribution, "log_std_param") and std_type == "log":
                 distribution.log_std_param.clamp_(max=math.log(bound))
-            else:
+            elif hasattr(distribution, "std_param"):
                 distribution.std_param.clamp_(max=bound)
         return bound

@@ -23,3 +23,16 @@ def test_the_update_runs_in_bfloat16_where_the_device_computes_it_natively(monke
             assert TrainConfig(mixed_precision=asked).rsl_rl("cpu")["algorithm"]["use_mixed_precision"] is asked
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
     assert native_bfloat16("cpu")  # AMX alone is native too
+
+
+def test_each_action_distribution_reaches_the_actor_and_beta_takes_no_std_bound():
+    cfg = TrainConfig(max_std=1.0).rsl_rl()["actor"]["distribution_cfg"]
+    assert cfg == {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "log", "std_range": (1e-6, 1.0)}
+    per_state = TrainConfig(action_distribution="gaussian-per-state", init_std=0.5).rsl_rl()["actor"]["distribution_cfg"]
+    assert per_state == {"class_name": "multipick.training.distributions:StateGaussianDistribution", "init_std": 0.5, "std_type": "log"}
+    assert TrainConfig(action_distribution="beta").rsl_rl()["actor"]["distribution_cfg"] == {"class_name": "BetaDistribution"}
+    TrainConfig(action_distribution="beta").validate()
+    with pytest.raises(ValueError, match="max_std=1.0 bounds a Gaussian's std and action_distribution=beta has none"):
+        TrainConfig(action_distribution="beta", max_std=1.0).validate()
+    with pytest.raises(ValueError, match="action_distribution"):
+        TrainConfig(action_distribution="laplace").validate()

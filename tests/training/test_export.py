@@ -15,9 +15,10 @@ from multipick.training.run import run_training
 from multipick.training.validation import deterministic_actions
 
 
-def exported_and_expected(tiny_config, tmp_path, policy_kind: str, seed: int):
+def exported_and_expected(tiny_config, tmp_path, policy_kind: str, seed: int, distribution: str = "gaussian"):
     """Trains a tiny dual policy, exports it, and returns the paths, observation rows and checkpoint actions."""
-    summary = run_training(tiny_config(task="dual", policy=policy_kind, iterations=1), quiet=True)
+    config = tiny_config(task="dual", policy=policy_kind, iterations=1, action_distribution=distribution)
+    summary = run_training(config, quiet=True)
     policy = Policy.load(summary["checkpoint"])
     paths = export_policy(policy, tmp_path / "export")
     obs = multipick.make_vec_env("dual", num_envs=4, seed=seed).observations()
@@ -29,9 +30,11 @@ def exported_and_expected(tiny_config, tmp_path, policy_kind: str, seed: int):
     return paths, rows, actions
 
 
-@pytest.mark.parametrize("policy_kind", ["shared", "per-role"])
-def test_torchscript_and_onnx_match_the_checkpoint(tiny_config, tmp_path, policy_kind):
-    paths, rows, expected = exported_and_expected(tiny_config, tmp_path, policy_kind, seed=5)
+@pytest.mark.parametrize(
+    "policy_kind, distribution", [("shared", "gaussian"), ("per-role", "gaussian"), ("shared", "beta"), ("per-role", "gaussian-per-state")]
+)
+def test_torchscript_and_onnx_match_the_checkpoint(tiny_config, tmp_path, policy_kind, distribution):
+    paths, rows, expected = exported_and_expected(tiny_config, tmp_path, policy_kind, seed=5, distribution=distribution)
 
     scripted = torch.jit.load(str(paths["torchscript"]))
     assert torch.allclose(scripted(rows).clamp(-1, 1), expected, atol=1e-6)

@@ -59,6 +59,20 @@ def test_per_role_model_answers_each_row_with_its_role_network():
         torch.testing.assert_close(out[row], network(latent[row : row + 1])[0])
 
 
+def test_per_role_model_answers_each_row_with_its_role_network_for_a_two_part_output():
+    obs = observations(8, 0)
+    beta = {"class_name": "BetaDistribution"}
+    model = PerRoleMLPModel(obs, GROUPS, "actor", 3, hidden_dims=(16,), obs_normalization=True, distribution_cfg=beta, role_columns=(4, 6))
+    batch = observations(10, 5)
+    latent = model.obs_normalizer(batch["policy"])
+    out = model.mlp(torch.cat((latent, batch["policy"][:, 4:6]), dim=-1))  # (10, alpha | beta, 3)
+    assert out.shape == (10, 2, 3)
+    for row in range(10):
+        torch.testing.assert_close(out[row], model.mlp.networks[row % 2](latent[row : row + 1])[0])
+    actions = model(batch)  # the Beta's mean on [-1, 1]
+    assert actions.shape == (10, 3) and bool((actions.abs() < 1).all())
+
+
 def _outputs_and_gradients(model, batch, bfloat16: bool):
     """The model's output for ``batch`` and the gradient of its summed square, under autocast or not."""
     model.zero_grad()
