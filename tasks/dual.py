@@ -36,6 +36,10 @@ class DualConfig(TaskConfig):
     """Step limit of an episode: room for three bunches cut, carried and placed."""
     scene: SceneConfig = field(default_factory=_dual_scene)
     """Scenes with three bunches per episode."""
+    done_target: str = "stay"
+    """After the last cut the picker holds its cutter where it cut while the collector carries the bunch away:
+    success never needed the way home, where the picker met 11 of the 146 collisions of a 30-minute policy
+    on 1000 held-out scenes. 30 minutes: 82.9 % alone against 81.0 % (seed 1) and 81.5 % against 79.1 % (seed 3)."""
     rewards: RewardConfig = field(default_factory=lambda: RewardConfig(obstacle_clip=0.02, collision_paid_by="contact"))
     """The default rewards with a smaller per-step obstacle clip (over 600 steps the default 0.1 adds up
     to a collision's −50), and a collision paid by the arm in contact only (it learns faster than a

@@ -88,6 +88,7 @@ def test_out_of_range_actions_are_clipped():
         (["train", "--train", "block_margin=0.2"], "block_margin=0.2 is out of range"),
         (["train", "--train", "action_distribution=beta"], "max_std=1.0 bounds a Gaussian's std and action_distribution=beta has none"),
         (["train", "--train", "action_distribution=laplace"], "action_distribution='laplace' is not allowed; allowed values: 'gaussian'"),
+        (["train", "--set", "done_target=park"], "done_target='park' is not allowed; allowed values: 'home', 'stay'"),
         (["train", "--workers", "0"], "--workers=0 must be >= 1"),
         (["evaluate", "--checkpoint", "nowhere.pt"], "checkpoint 'nowhere.pt' does not exist"),
         (["replay", "nowhere.rrd", "--summary"], "no recording at nowhere.rrd"),

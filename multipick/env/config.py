@@ -9,6 +9,7 @@ from multipick.rewards.config import RewardConfig
 from multipick.world.config import SceneConfig
 
 OBSERVATION_SETS = ("default", "minimal", "paper", "full")
+DONE_TARGETS = ("home", "stay")
 ROLES = ("picker", "collector")
 
 
@@ -42,6 +43,8 @@ class TaskConfig:
     """The picker's home pose, where each episode starts (deg per joint)."""
     collector_start_deg: tuple[float, ...] = (-90.0, -60.0, 120.0, 0.0)
     """The collector's home pose (deg per joint): turned toward the box, out of the picker's way."""
+    done_target: str = "home"
+    """Where an agent with nothing left to do goes: 'home' (its home tool point) or 'stay' (it holds its tool where its work ended: the picker at its last cut, the collector at its last placement)."""
     cut_requires_hold: bool = True
     """The picker cuts only while the collector holds the bunch; when False it cuts alone and an unheld bunch drops (k_drop)."""
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -52,6 +55,7 @@ class TaskConfig:
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
         check_choice("observations", self.observations, OBSERVATION_SETS)
+        check_choice("done_target", self.done_target, DONE_TARGETS)
         check_range("max_steps", self.max_steps, 1)
         check_range("nearest_obstacles", self.nearest_obstacles, 0, 64)
         for option in ("link_offsets", "near_gaps"):

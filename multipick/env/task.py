@@ -3,7 +3,7 @@
 One state machine serves every task. Per world it counts the bunches cut and placed; the picker's
 target is the stem of the next bunch to cut, the collector's the hold point of that bunch or, while
 it carries a bunch, the placement point of the bunch's cell; an agent with nothing left to do goes
-back to its home tool point. ``pick`` is the machine without a collector (reaching the stem is the
+back to its home tool point (``done_target='stay'``: it holds its tool where its work ended). ``pick`` is the machine without a collector (reaching the stem is the
 cut, and the episode's goal), ``collect`` is the machine without a picker, starting with the bunch
 in the gripper, and ``dual`` is the whole machine.
 """
@@ -82,6 +82,7 @@ class Task:
         self.bunches_placed = torch.zeros(B, dtype=torch.int64, device=dev)
         self.bunches_dropped = torch.zeros(B, dtype=torch.int64, device=dev)
         self.carried_bunch = torch.zeros(B, dtype=torch.int64, device=dev)  # valid while world.carrying
+        self.rest_point = world.home_tool.expand(B, -1, -1).clone()  # (B, A, 3) where each tool stood when its work ended
         self._rows = torch.arange(B, device=dev)
 
     def reset_idx(self, world: World, env_ids: torch.Tensor) -> None:
@@ -90,14 +91,16 @@ class Task:
         self.bunches_placed[env_ids] = 0
         self.bunches_dropped[env_ids] = 0
         self.carried_bunch[env_ids] = 0
+        self.rest_point[env_ids] = world.tool_point[env_ids]
 
     # ------------------------------------------------------------------ targets and phases
     def targets(self, world: World) -> torch.Tensor:
         """Each agent's current target, ``(B, A, 3)``."""
         meeting, left = self.meeting_points(world)  # (B, A, 3), (B,) a bunch is still to cut
         columns = []
+        stay = self.config.done_target == "stay"
         for a, role in enumerate(self.roles):
-            home = world.home_tool[a].expand(world.num_worlds, 3)
+            home = self.rest_point[:, a] if stay else world.home_tool[a].expand(world.num_worlds, 3)
             target = torch.where(left.unsqueeze(-1), meeting[:, a], home)
             if role == "collector":
                 cell = world.cell_point[world.bunch_cell[self._rows, self.carried_bunch]]
@@ -161,6 +164,9 @@ class Task:
         team = torch.zeros(B, device=dev)
         left = self.bunches_cut < N
         picker, collector = world.picker, world.collector
+        # Where each agent still at work stands now: its rest point should this step end its work
+        working = torch.stack([left | world.carrying if role == "collector" else left for role in self.roles], dim=1)
+        self.rest_point.copy_(torch.where(working.unsqueeze(-1), world.tool_point, self.rest_point))
         holding = torch.zeros(B, dtype=torch.bool, device=dev)
         if collector is not None:
             holding = within[:, collector] & ~world.carrying & left

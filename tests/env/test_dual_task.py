@@ -100,6 +100,32 @@ def test_placing_pays_both_frees_the_collector_and_the_last_one_succeeds():
     assert episode["team"][0].item() == pytest.approx(3 * (K_CUT + K_PLACE))
 
 
+@pytest.mark.parametrize("done_target", ["home", "stay"])
+def test_after_the_last_cut_the_picker_goes_home_or_stays_where_it_cut(done_target):
+    env = _env(done_target=done_target)
+    world, task = env.world, env.task
+    for bunch in range(3):
+        _place(env, picker=world.goal_q[0, bunch, 0], collector=world.goal_q[0, bunch, 1])
+        _still(env)
+        assert task.bunches_cut[0] == bunch + 1
+        if bunch < 2:
+            _place(env, collector=world.cell_q[world.bunch_cell[0, bunch]])
+            _still(env)
+    cut_at = world.tool_point[0, 0].clone()  # the picker has not moved since the last cut
+    assert _phases(env) == ["done", "carry"]
+    target = task.targets(world)[0, 0]
+    if done_target == "home":
+        assert torch.equal(target, world.home_tool[0])
+    else:
+        assert torch.equal(target, cut_at) and not torch.allclose(cut_at, world.home_tool[0])
+        # It stays there however the arm moves afterwards, until the next episode starts it at home
+        _place(env, picker=world.start_q[0])
+        _still(env)
+        assert torch.equal(task.targets(world)[0, 0], cut_at)
+        env.reset()
+        assert torch.equal(task.rest_point[0, 0], world.home_tool[0])
+
+
 def test_arm_contact_ends_the_episode_for_both():
     env = _env()
     _place(env, picker=torch.tensor([-math.pi / 2, 0.0, 0.0, 0.0]))  # stretched over the collector
