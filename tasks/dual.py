@@ -39,7 +39,8 @@ class DualConfig(TaskConfig):
     done_target: str = "stay"
     """After the last cut the picker holds its cutter where it cut while the collector carries the bunch away:
     success never needed the way home, where the picker met 11 of the 146 collisions of a 30-minute policy
-    on 1000 held-out scenes. 30 minutes: 82.9 % alone against 81.0 % (seed 1) and 81.5 % against 79.1 % (seed 3)."""
+    on 1000 held-out scenes. 30 minutes: 82.9 % alone against 81.0 % (seed 1), 81.5 % against 79.1 % (seed 3) and
+    76.4 % against 80.9 % (seed 2): the same on average, the simpler task rather than a measured gain."""
     rewards: RewardConfig = field(default_factory=lambda: RewardConfig(obstacle_clip=0.02, collision_paid_by="contact"))
     """The default rewards with a smaller per-step obstacle clip (over 600 steps the default 0.1 adds up
     to a collision's −50), and a collision paid by the arm in contact only (it learns faster than a
