@@ -3,9 +3,10 @@
 One state machine serves every task. Per world it counts the bunches cut and placed; the picker's
 target is the stem of the next bunch to cut, the collector's the hold point of that bunch or, while
 it carries a bunch, the placement point of the bunch's cell; an agent with nothing left to do goes
-back to its home tool point (``done_target='stay'``: it holds its tool where its work ended). ``pick`` is the machine without a collector (reaching the stem is the
-cut, and the episode's goal), ``collect`` is the machine without a picker, starting with the bunch
-in the gripper, and ``dual`` is the whole machine.
+back to its home tool point (``done_target='stay'``: it holds its tool where its work ended).
+``pick`` is the machine without a collector (reaching the stem is the cut, and the episode's goal),
+``collect`` is the machine without a picker, starting with the bunch in the gripper, and ``dual``
+is the whole machine.
 """
 
 from __future__ import annotations
@@ -164,9 +165,9 @@ class Task:
         team = torch.zeros(B, device=dev)
         left = self.bunches_cut < N
         picker, collector = world.picker, world.collector
-        # Where each agent still at work stands now: its rest point should this step end its work
-        working = torch.stack([left | world.carrying if role == "collector" else left for role in self.roles], dim=1)
-        self.rest_point.copy_(torch.where(working.unsqueeze(-1), world.tool_point, self.rest_point))
+        if c.done_target == "stay":  # where each agent still at work stands: its rest point should this step end its work
+            working = torch.stack([left | world.carrying if role == "collector" else left for role in self.roles], dim=1)
+            self.rest_point.copy_(torch.where(working.unsqueeze(-1), world.tool_point, self.rest_point))
         holding = torch.zeros(B, dtype=torch.bool, device=dev)
         if collector is not None:
             holding = within[:, collector] & ~world.carrying & left

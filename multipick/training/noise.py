@@ -38,8 +38,8 @@ class ActionNoiseBound:
     def apply(self, distribution, iteration: int) -> float:
         """Sets the bound of rsl-rl's Gaussian ``distribution`` for ``iteration`` and projects its
         learned std into it; returns the bound. A std computed per state by the actor
-        (``HeteroscedasticGaussianDistribution``) is clamped into the bound when the distribution is
-        built; there is no parameter to project.
+        (``HeteroscedasticGaussianDistribution``, ``StateGaussianDistribution``) is bounded when the
+        distribution is built, clamped or softly; there is no parameter to project.
 
         Raises:
             ValueError: for a distribution without a Gaussian std (a ``std_type``), such as the Beta.
