@@ -4,17 +4,27 @@ Each measurement is a real ``multipick train`` run in its own process (one rollo
 through ``torch.distributed`` with the worlds split between them), on the task's own training
 defaults (or the ``--train`` fields given), without validation or recording. Its ``progress.json`` gives every iteration's collect
 and update time; the first ``SKIPPED_ITERATIONS`` are left out (they compile the worlds' kernels).
+
+Beside each run's rates stands the arithmetic of its networks, read from the run's last checkpoint:
+the floating-point operations of the dense layers per agent-step (the rollout's policy and value
+passes and the update's passes forward and back) and the rate the update achieved. The floor of a
+task's iteration on this machine is then timed from the same matrix products alone
+(``network_floor``): the time an iteration would take if the worlds, the optimiser, PPO's
+bookkeeping and the activations cost nothing, and so the most agent-steps/s its networks allow.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from multipick.training.config import TrainConfig
 from runners.train import apply_task_defaults, training_fields
@@ -64,6 +74,7 @@ def measure_training_run(
         history = json.loads((Path(root) / "bench" / "progress.json").read_text())
         config = json.loads((Path(root) / "bench" / "config.json").read_text())
         summary = json.loads((Path(root) / "bench" / "summary.json").read_text())
+        layers = network_layers(torch.load(summary["checkpoint"], map_location="cpu", weights_only=False))
     timed = history[SKIPPED_ITERATIONS:] or history
     collect = float(np.median([r["collect_seconds"] for r in timed]))
     update = float(np.median([r["update_seconds"] for r in timed]))
@@ -77,7 +88,92 @@ def measure_training_run(
         "compile_networks": config.get("compile_networks", False),
         "learning_epochs": config["learning_epochs"],
         "mini_batches": config["mini_batches"],
+        "layers": layers,
+        "network_flop_per_agent_step": network_flop_per_row(layers, config["learning_epochs"]),
+        "update_gflops": update_flop_per_row(layers, config["learning_epochs"]) * rows_per_iteration(config, agents, workers)
+        / update / 1e9,
     }  # fmt: skip
+
+
+# ------------------------------------------------------------------ the networks' arithmetic
+def network_layers(checkpoint: dict) -> dict[str, list[tuple[int, int]]]:
+    """``(inputs, outputs)`` of every dense layer of a checkpoint's actor and critic, in order
+    (a per-role model lists each role's network: every row runs through all of them)."""
+    layers = {}
+    for model in ("actor", "critic"):
+        state = checkpoint[f"{model}_state_dict"]
+        layers[model] = [
+            (int(w.shape[1]), int(w.shape[0]))
+            for name, w in state.items()
+            if name.endswith(".weight") and w.dim() == 2 and "normalizer" not in name
+        ]
+    return layers
+
+
+def forward_flop_per_row(layers: dict[str, list[tuple[int, int]]]) -> int:
+    """Operations of one row's forward pass through the actor and the critic (a multiply-add is two)."""
+    return sum(2 * i * o for model in layers.values() for i, o in model)
+
+
+def update_flop_per_row(layers: dict[str, list[tuple[int, int]]], learning_epochs: int) -> int:
+    """Operations of the update per agent-step: per pass, each layer's forward product, its weights'
+    gradient and (past the first layer, whose input needs none) its input's gradient."""
+    per_pass = sum(2 * i * o * (3 if k else 2) for model in layers.values() for k, (i, o) in enumerate(model))
+    return learning_epochs * per_pass
+
+
+def network_flop_per_row(layers: dict[str, list[tuple[int, int]]], learning_epochs: int) -> int:
+    """Operations per agent-step of training: the rollout's policy and value passes and the update's."""
+    return forward_flop_per_row(layers) + update_flop_per_row(layers, learning_epochs)
+
+
+def rows_per_iteration(config: dict, agents: int, workers: int) -> int:
+    """Agent-steps collected in one iteration by all the workers of a run (its ``config.json``)."""
+    return config["envs_per_worker"] * workers * agents * config["steps_per_env"]
+
+
+def network_floor(row: dict, device: str = "cpu", seconds: float = 0.05) -> dict:
+    """The dense matrix products of one iteration of the row's worker alone, timed on ``device`` in
+    the run's precisions: the rollout's forward products (one step's rows at a time) and each
+    mini-batch's products forward and back. Returns the seconds of one iteration, the agent-steps/s
+    they allow and the GFLOP/s of the products. ``seconds``: time spent on each product shape."""
+    rows = row["envs_per_worker"] * row["agents"]
+    batch = rows * row["steps_per_env"] // row["mini_batches"]
+    update = torch.bfloat16 if row["mixed_precision"] else torch.float32
+    rollout = torch.bfloat16 if row.get("rollout_bfloat16") else torch.float32
+    product = functools.partial(_product_seconds, device=device, seconds=seconds)
+    spent = 0.0
+    for model in row["layers"].values():
+        for k, (i, o) in enumerate(model):
+            spent += row["steps_per_env"] * product(rows, i, o, rollout)  # the rollout's forward
+            per_pass = product(batch, i, o, update) + product(o, batch, i, update)  # forward, the weights' gradient
+            if k:  # the input's gradient, which the first layer does not need
+                per_pass += product(batch, o, i, update)
+            spent += row["learning_epochs"] * row["mini_batches"] * per_pass
+    agent_steps = rows * row["steps_per_env"]
+    return {
+        "seconds": spent, "agent_steps_per_s": agent_steps / spent,
+        "gflops": network_flop_per_row(row["layers"], row["learning_epochs"]) * agent_steps / spent / 1e9,
+    }  # fmt: skip
+
+
+def _product_seconds(m: int, k: int, n: int, dtype: torch.dtype, device: str, seconds: float) -> float:
+    """Seconds of one ``(m, k) @ (k, n)`` matrix product in ``dtype`` on ``device``, timed for ``seconds`` at least."""
+    generator = torch.Generator().manual_seed(0)
+    a = torch.randn(m, k, generator=generator).to(device, dtype)
+    b = torch.randn(k, n, generator=generator).to(device, dtype)
+    out = torch.empty(m, n, dtype=dtype, device=device)
+    sync = torch.cuda.synchronize if torch.device(device).type == "cuda" else (lambda: None)
+    torch.mm(a, b, out=out)  # warm-up
+    sync()
+    calls, start = 0, time.perf_counter()
+    while True:
+        torch.mm(a, b, out=out)
+        calls += 1
+        sync()
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds and calls >= 3:
+            return elapsed / calls
 
 
 def check_train_fields(train: list[str]) -> None:
@@ -101,10 +197,13 @@ def bench_training(
         for task in tasks:
             for workers in WORKER_COUNTS:
                 runs.setdefault((task, workers), []).append(measure_training_run(task, workers, iterations, device, compile, train))
-    rows = []
+    rows, floors = [], {}
     for (task, workers), measured in runs.items():
         ranked = sorted(measured, key=lambda r: r["agent_steps_per_s"])
-        rows.append({**ranked[len(ranked) // 2], "runs": [r["agent_steps_per_s"] for r in measured]})
+        row = {**ranked[len(ranked) // 2], "runs": [r["agent_steps_per_s"] for r in measured]}
+        if task not in floors:  # the first worker count's run: every row of a task shares its networks and rows
+            floors[task] = network_floor(row, device)
+        rows.append({**row, "network_floor": floors[task]})
     settings = f", --train {' '.join(train)}" if train else ""
     print(f"end-to-end training (collect + update), median of {repeats} runs of {iterations} timed iterations{settings}")
     print(
@@ -116,5 +215,13 @@ def bench_training(
             f"{row['task']:<9}{row['workers']:>8}{row['envs_per_worker']:>15}{row['env_steps_per_s']:>13,.0f}"
             f"{row['agent_steps_per_s']:>15,.0f}{row['collect_seconds']:>11.2f}{row['update_seconds']:>10.2f}"
             f"{row['update_share']:>14.0%}"
+        )
+    for task, floor in floors.items():
+        row = next(r for r in rows if r["task"] == task)
+        print(
+            f"{task}: {row['network_flop_per_agent_step'] / 1e6:.2f} MFLOP of dense layers per agent-step; the update ran at "
+            f"{row['update_gflops']:.0f} GFLOP/s. Their matrix products alone: {floor['seconds']:.2f} s an iteration of "
+            f"{row['envs_per_worker'] * row['workers']} worlds ({floor['gflops']:.0f} GFLOP/s), at most "
+            f"{floor['agent_steps_per_s']:,.0f} agent-steps/s however fast the worlds"
         )
     return rows
