@@ -15,7 +15,6 @@ bookkeeping and the activations cost nothing, and so the most agent-steps/s its 
 
 from __future__ import annotations
 
-import functools
 import json
 import subprocess
 import sys
@@ -26,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from multipick.training.checkpoint import read_checkpoint
 from multipick.training.config import TrainConfig
 from runners.train import apply_task_defaults, training_fields
 from tasks import make_task
@@ -74,7 +74,7 @@ def measure_training_run(
         history = json.loads((Path(root) / "bench" / "progress.json").read_text())
         config = json.loads((Path(root) / "bench" / "config.json").read_text())
         summary = json.loads((Path(root) / "bench" / "summary.json").read_text())
-        layers = network_layers(torch.load(summary["checkpoint"], map_location="cpu", weights_only=False))
+        layers = network_layers(read_checkpoint(summary["checkpoint"]))
     timed = history[SKIPPED_ITERATIONS:] or history
     collect = float(np.median([r["collect_seconds"] for r in timed]))
     update = float(np.median([r["update_seconds"] for r in timed]))
@@ -141,7 +141,13 @@ def network_floor(row: dict, device: str = "cpu", seconds: float = 0.05) -> dict
     batch = rows * row["steps_per_env"] // row["mini_batches"]
     update = torch.bfloat16 if row["mixed_precision"] else torch.float32
     rollout = torch.bfloat16 if row.get("rollout_bfloat16") else torch.float32
-    product = functools.partial(_product_seconds, device=device, seconds=seconds)
+    timed: dict[tuple, float] = {}  # each shape and precision timed once (the two hidden layers share theirs)
+
+    def product(m: int, k: int, n: int, dtype: torch.dtype) -> float:
+        if (m, k, n, dtype) not in timed:
+            timed[(m, k, n, dtype)] = _product_seconds(m, k, n, dtype, device, seconds)
+        return timed[(m, k, n, dtype)]
+
     spent = 0.0
     for model in row["layers"].values():
         for k, (i, o) in enumerate(model):
