@@ -126,6 +126,8 @@ class TrainConfig:
     """Share of the running average of the actor's weights kept at each update (``PolicyAverage``): validation, ``model_best.pt``, ``evaluate`` and ``export`` use the average; 0: the last weights."""
     clipped_value_loss: bool = True
     """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
+    scale_rewards: bool = False
+    """Divide the rewards PPO learns from by the running standard deviation of the discounted return (``ReturnScale``), so the critic fits values about one; the logged rewards stay in the task's units."""
     mixed_precision: bool | None = None
     """Run the update's network passes in bfloat16 (rsl-rl's autocast; the losses and optimiser stay float32); None: where the device computes bfloat16 natively (``native_bfloat16``)."""
     rollout_bfloat16: bool = False

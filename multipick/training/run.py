@@ -104,6 +104,7 @@ def run_training(
         rollout_bfloat16=config.rollout_bfloat16, collision_ramp=config.collision_ramp(),
         compile_networks=config.compile_networks, replay_schedule=replay_schedule,
         random_episode_start=config.random_episode_start, average_decay=config.average_decay,
+        scale_rewards=config.scale_rewards,
         imitation=None if not config.imitate_shield else ShieldImitation(
             env, config.imitate_shield, config.imitation_candidates, seed=config.seed + workers.rank,
             from_success=config.imitation_from_success,

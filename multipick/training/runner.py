@@ -33,6 +33,7 @@ from multipick.training.noise import ActionNoiseBound
 from multipick.training.policy_average import PolicyAverage
 from multipick.training.progress import Progress, StopRequest, iteration_stats
 from multipick.training.replay_schedule import ReplaySchedule
+from multipick.training.return_scale import ReturnScale
 from multipick.training.shield_imitation import ShieldImitation
 from multipick.training.storage import RowGatherStorage
 from multipick.training.validation import VALIDATION_KEYS, Validation
@@ -74,6 +75,8 @@ class MultipickRunner(OnPolicyRunner):
             actor to them after each update, or None.
         average_decay: Keep a running average of the actor's weights (``PolicyAverage``) with this
             decay per update; validation plays it and checkpoints carry it as the run's policy. 0: none.
+        scale_rewards: Divide the rewards PPO learns from by the running standard deviation of the
+            discounted return (``ReturnScale``); the logged rewards stay in the task's units.
     """
 
     def __init__(
@@ -82,7 +85,7 @@ class MultipickRunner(OnPolicyRunner):
         curriculum: ObstacleCurriculum | None = None, rollout_bfloat16: bool = False,
         collision_ramp: CollisionRamp | None = None, compile_networks: bool = False,
         replay_schedule: ReplaySchedule | None = None, random_episode_start: bool = False,
-        imitation: ShieldImitation | None = None, average_decay: float = 0.0,
+        imitation: ShieldImitation | None = None, average_decay: float = 0.0, scale_rewards: bool = False,
     ):  # fmt: skip
         self.imitation = imitation
         self.workers = workers
@@ -105,6 +108,7 @@ class MultipickRunner(OnPolicyRunner):
             super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.alg.storage = RowGatherStorage.sharing(self.alg.storage)
         self.policy_average = PolicyAverage(self.alg.actor, average_decay) if average_decay > 0 else None
+        self.return_scale = ReturnScale(env.num_envs, self.alg.gamma, self.device) if scale_rewards else None
         if compile_networks:
             self._compile_networks()
 
@@ -145,6 +149,8 @@ class MultipickRunner(OnPolicyRunner):
             payload["infos"]["replay_schedule"] = self.replay_schedule.state()
         if self.imitation is not None:
             payload["infos"]["shield_imitation"] = self.imitation.state()
+        if self.return_scale is not None:
+            payload["infos"]["return_scale"] = self.return_scale.state()
         if self.policy_average is not None:  # the policy the checkpoint hands on (see ``checkpoint.Policy``)
             payload[AVERAGE_STATE] = self.policy_average.state_dict()
         atomic_save(payload, path)
@@ -161,6 +167,8 @@ class MultipickRunner(OnPolicyRunner):
             self.env.replay_failed_scenes(self.replay_schedule.replays)
         if self.imitation is not None and "shield_imitation" in payload["infos"]:
             self.imitation.restore(payload["infos"]["shield_imitation"])
+        if self.return_scale is not None and "return_scale" in payload["infos"]:
+            self.return_scale.restore(payload["infos"]["return_scale"])
         if self.policy_average is not None:  # a checkpoint of a run without the average starts it afresh
             if AVERAGE_STATE in payload:
                 self.policy_average.load_state_dict(payload[AVERAGE_STATE])
@@ -228,12 +236,18 @@ class MultipickRunner(OnPolicyRunner):
                             self.imitation.label(obs, alg.transition.distribution_params[0])
                         obs, rewards, dones, extras = env.step(actions.to(env.device))
                         obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
+                        self.logger.process_env_step(rewards, dones, extras, None)  # the task's units
+                        if self.return_scale is not None:
+                            rewards = self.return_scale(rewards, dones)
                         alg.process_env_step(obs, rewards, dones, extras)
-                        self.logger.process_env_step(rewards, dones, extras, None)
                     collect_time = time.monotonic() - tic
                     tic = time.monotonic()
                     with self._rollout_precision():
                         alg.compute_returns(obs)
+                    reward_factor = None
+                    if self.return_scale is not None:  # this rollout's factor; the next one's from every worker's returns
+                        reward_factor = self.return_scale.factor
+                        self.return_scale.update(self.workers.sum)
 
                 # Update (gradients averaged over the workers inside rsl-rl's PPO)
                 losses = alg.update()
@@ -278,6 +292,10 @@ class MultipickRunner(OnPolicyRunner):
                         self.logger.writer.add_scalar("Train/mean_move_touching", record["mean_move_touching"], it)
                 if collision_share is not None:
                     record["collision_share"] = collision_share
+                if reward_factor is not None:
+                    record["reward_factor"] = reward_factor
+                    if self.logger.writer is not None:
+                        self.logger.writer.add_scalar("Train/reward_factor", reward_factor, it)
                 if self.curriculum is not None:  # the limit new episodes had in this iteration
                     record["obstacle_limit"] = self.curriculum.limit
                     if self.curriculum.update(stats["success_rate"]):

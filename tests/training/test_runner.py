@@ -441,3 +441,35 @@ def test_a_run_validates_keeps_and_resumes_the_average_of_its_actor(tiny_config,
             assert torch.allclose(after["actor_average_state_dict"][name], average[name].lerp(value, 0.5))
     with pytest.raises(ValueError, match="average_decay=1.0 is out of range"):
         run_training(tiny_config(average_decay=1.0, run_name="never"), quiet=True)
+
+
+def test_a_run_scales_the_rewards_it_learns_from_and_resumes_its_factor(tiny_config, monkeypatch):
+    from rsl_rl.algorithms import PPO
+    from rsl_rl.utils.logger import Logger
+
+    logged, learned = [], []
+    log_step, learn_step = Logger.process_env_step, PPO.process_env_step
+
+    def log_watched(self, rewards, *args):  # what the run logs: the task's units
+        logged.append(rewards.clone())
+        return log_step(self, rewards, *args)
+
+    def learn_watched(self, obs, rewards, *args):  # what PPO learns from
+        learned.append(rewards.clone())
+        return learn_step(self, obs, rewards, *args)
+
+    monkeypatch.setattr(Logger, "process_env_step", log_watched)
+    monkeypatch.setattr(PPO, "process_env_step", learn_watched)
+    steps, rows = 8, 16
+    plain = run_training(tiny_config(run_name="plain"), quiet=True)
+    assert "reward_factor" not in plain["history"][0] and all(map(torch.equal, logged, learned))
+    logged.clear(), learned.clear()
+    first = run_training(tiny_config(scale_rewards=True), quiet=True)
+    factors = [record["reward_factor"] for record in first["history"]]
+    assert factors[0] == 1.0 and factors[1] != 1.0  # the first rollout in the task's units, then scaled
+    for step, (raw, scaled) in enumerate(zip(logged, learned)):
+        assert torch.allclose(scaled, raw * factors[step // steps])
+    saved = read_checkpoint(f"{first['run_dir']}/model_2.pt")["infos"]["return_scale"]
+    assert saved["count"] == 2 * steps * rows  # two rollouts counted
+    resumed = run_training(tiny_config(scale_rewards=True, iterations=1), resume=first["run_dir"], quiet=True)
+    assert resumed["history"][0]["reward_factor"] == saved["factor"]  # the resumed run goes on with its factor
