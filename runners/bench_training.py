@@ -156,7 +156,7 @@ def network_floor(row: dict, device: str = "cpu", seconds: float = 0.05) -> dict
             if k:  # the input's gradient, which the first layer does not need
                 per_pass += product(batch, o, i, update)
             spent += row["learning_epochs"] * row["mini_batches"] * per_pass
-    agent_steps = rows * row["steps_per_env"]
+    agent_steps = rows_per_iteration(row, row["agents"], workers=1)  # this worker's
     return {
         "seconds": spent, "agent_steps_per_s": agent_steps / spent,
         "gflops": network_flop_per_row(row["layers"], row["learning_epochs"]) * agent_steps / spent / 1e9,

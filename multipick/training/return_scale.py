@@ -9,19 +9,20 @@ one and the clip acts where it was meant to. One positive factor on every reward
 policy as before, and PPO normalises the advantages anyway: only the critic's targets change.
 
 The factor holds for a whole rollout (its rewards and the critic's values in one unit) and is
-updated after it from every worker's returns, so the workers scale alike; a checkpoint keeps the
-statistics, so a resumed run goes on with its factor. The logged rewards stay in the task's units.
+updated after it from every worker's returns, so the workers scale alike: the running statistics are
+the project's observation normaliser's (``FusedNormalization``, all workers' batches together). A
+checkpoint keeps them, so a resumed run goes on with its factor. The logged rewards stay in the
+task's units.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
-
 import torch
 
-EPSILON = 1e-8
-"""Added to the variance before its square root (no division by zero for returns that never vary)."""
+from multipick.training.normalization import FusedNormalization
+
+EPSILON = 1e-4
+"""Added to the standard deviation before dividing by it: at most 10⁴ for returns that never vary."""
 
 
 class ReturnScale:
@@ -36,12 +37,16 @@ class ReturnScale:
     def __init__(self, rows: int, gamma: float, device: str | torch.device):
         self.gamma = gamma
         self.returns = torch.zeros(rows, device=device)  # (rows,): each row's discounted return so far this episode
-        self.rollout = torch.zeros(3, dtype=torch.float64, device=device)  # count, sum, sum of squares of this rollout's returns
-        self.count = 0.0
-        self.mean = 0.0
-        self.var = 1.0
-        self.factor = 1.0
-        """The factor this rollout's rewards get (1 before the first rollout has been counted)."""
+        self.rollout: list[torch.Tensor] = []  # this rollout's returns, a (rows,) tensor per step
+        self.statistics = FusedNormalization(shape=[], eps=EPSILON).to(device)
+        """Running mean and variance of the returns counted so far, over every worker."""
+
+    @property
+    def factor(self) -> float:
+        """The factor this rollout's rewards get: 1 before the first rollout has been counted."""
+        if int(self.statistics.count) == 0:
+            return 1.0
+        return 1.0 / float(self.statistics._std + self.statistics.eps)
 
     # ------------------------------------------------------------------ per step
     def __call__(self, rewards: torch.Tensor, dones: torch.Tensor) -> torch.Tensor:
@@ -52,40 +57,23 @@ class ReturnScale:
             dones: ``(rows,)`` whether each row's episode ended with this step.
         """
         self.returns.mul_(self.gamma).add_(rewards)
-        counted = self.returns.double()
-        self.rollout += torch.stack([counted.new_tensor(counted.numel()), counted.sum(), counted.square().sum()])
+        self.rollout.append(self.returns.clone())
         self.returns.masked_fill_(dones.bool().reshape(self.returns.shape), 0.0)
         return rewards * self.factor
 
     # ------------------------------------------------------------------ per rollout
-    def update(self, total: Callable[[torch.Tensor], torch.Tensor] = lambda moments: moments) -> float:
-        """Merges this rollout's returns (summed over the workers by ``total``) into the statistics.
-
-        Args:
-            total: Sums a tensor over the workers (``Workers.sum``); the identity for one worker.
-
-        Returns:
-            The factor of the next rollout.
-        """
-        count, summed, squares = (float(v) for v in total(self.rollout))
-        self.rollout.zero_()
-        if count > 0:
-            mean = summed / count
-            var = max(squares / count - mean * mean, 0.0)
-            merged = self.count + count  # Chan's parallel update of the running mean and variance
-            delta = mean - self.mean
-            self.var = (self.var * self.count + var * count + delta * delta * self.count * count / merged) / merged
-            self.mean += delta * count / merged
-            self.count = merged
-            self.factor = 1.0 / math.sqrt(self.var + EPSILON)
+    def update(self) -> float:
+        """Folds this rollout's returns (every worker's, in a distributed run) into the statistics; returns the next rollout's factor."""
+        if self.rollout:
+            self.statistics.update(torch.cat(self.rollout))
+            self.rollout.clear()
         return self.factor
 
     # ------------------------------------------------------------------ checkpoints
     def state(self) -> dict:
         """The statistics, as a checkpoint keeps them."""
-        return {"count": self.count, "mean": self.mean, "var": self.var, "factor": self.factor}
+        return {name: value.cpu() for name, value in self.statistics.state_dict().items()}
 
     def restore(self, state: dict) -> None:
         """Goes on from ``state()`` of an earlier run (the rows' returns start again at zero)."""
-        self.count, self.mean, self.var = float(state["count"]), float(state["mean"]), float(state["var"])
-        self.factor = float(state["factor"])
+        self.statistics.load_state_dict(state)

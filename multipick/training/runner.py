@@ -247,7 +247,7 @@ class MultipickRunner(OnPolicyRunner):
                     reward_factor = None
                     if self.return_scale is not None:  # this rollout's factor; the next one's from every worker's returns
                         reward_factor = self.return_scale.factor
-                        self.return_scale.update(self.workers.sum)
+                        self.return_scale.update()
 
                 # Update (gradients averaged over the workers inside rsl-rl's PPO)
                 losses = alg.update()

@@ -40,6 +40,7 @@ def train_and_keep(self, *args, **kwargs):
     captured["actor"] = {k: v.clone() for k, v in self.alg.actor.state_dict().items()}
     captured["critic"] = {k: v.clone() for k, v in self.alg.critic.state_dict().items()}
     captured["first_world_seed"] = int(self.env.env.world.world_seed[0])
+    captured["return_scale"] = self.return_scale.state()
     return result
 
 runner.MultipickRunner.train = train_and_keep
@@ -53,7 +54,7 @@ if imitation and os.environ["RANK"] == "0":
         self._keep(obs, torch.zeros_like(mean))
 
     ShieldImitation.label = label_all
-config = TrainConfig(imitate_shield=1.0 if imitation else 0.0, task="dual", envs_per_worker=6, iterations=2, minutes=None, steps_per_env=6, hidden_dims=(16, 16),
+config = TrainConfig(imitate_shield=1.0 if imitation else 0.0, scale_rewards=True, task="dual", envs_per_worker=6, iterations=2, minutes=None, steps_per_env=6, hidden_dims=(16, 16),
                      learning_epochs=2, mini_batches=2, compile_env=False, compile_networks=False, log_root=sys.argv[1], run_name="ranks",
                      validation_episodes=8)
 run_training(config, quiet=True)
@@ -73,6 +74,9 @@ torch.save(captured, os.path.join(sys.argv[1], f"rank{os.environ['RANK']}.pt"))
             assert torch.equal(value, rank1[model][key]), f"{model}.{key} differs between the ranks"
     # The normaliser saw both workers' data, and training moved the networks away from the start
     assert int(rank0["actor"]["obs_normalizer.count"]) == 2 * 2 * 6 * 6 * 2
+    # The reward factor too: both workers' returns (two rollouts of 6 steps of 12 rows each), the same on both ranks
+    assert int(rank0["return_scale"]["count"]) == 2 * 2 * 6 * 12
+    assert all(torch.equal(value, rank1["return_scale"][name]) for name, value in rank0["return_scale"].items())
     checkpoint = read_checkpoint(tmp_path / "ranks" / "model_2.pt")
     assert checkpoint["infos"]["workers"] == 2 and checkpoint["infos"]["workers_identical"]
 

@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from multipick.training.return_scale import ReturnScale
+from multipick.training.return_scale import EPSILON, ReturnScale
 
 
 def _play(scale: ReturnScale, rewards: torch.Tensor, dones: torch.Tensor) -> torch.Tensor:
@@ -30,7 +30,7 @@ def test_the_factor_holds_for_a_rollout_and_then_follows_the_returns():
     assert torch.equal(_play(scale, rewards, dones), rewards)  # nothing counted before the first rollout
     factor = scale.update()
     returns = _discounted(rewards, dones, 0.9).flatten()
-    assert factor == pytest.approx(1.0 / returns.var(unbiased=False).sqrt().item(), rel=1e-6)
+    assert factor == pytest.approx(1.0 / (returns.var(unbiased=False).sqrt().item() + EPSILON), rel=1e-6)
     assert factor < 0.2  # returns spread over tens
     assert torch.allclose(_play(scale, rewards[:3], dones[:3]), rewards[:3] * factor)
 
@@ -45,16 +45,10 @@ def test_rollouts_merge_as_one_batch_and_an_episode_end_restarts_its_return():
     _play(merged, rewards[10:], dones[10:])
     merged.update()
     returns = _discounted(rewards, dones, 0.95).flatten()
-    assert merged.count == returns.numel()
-    assert merged.mean == pytest.approx(returns.mean().item(), rel=1e-6)  # the rows' returns run in float32
-    assert merged.var == pytest.approx(returns.var(unbiased=False).item(), rel=1e-6)  # the rows' returns run in float32
-
-
-def test_the_workers_totals_make_the_factor():
-    scale = ReturnScale(rows=2, gamma=0.0, device="cpu")
-    scale(torch.tensor([1.0, 3.0]), torch.tensor([True, True]))
-    factor = scale.update(lambda moments: moments * 2)  # another worker saw the same returns
-    assert scale.count == 4 and scale.mean == 2.0 and factor == pytest.approx(1.0)
+    statistics = merged.statistics
+    assert int(statistics.count) == returns.numel()
+    assert statistics.mean.item() == pytest.approx(returns.mean().item(), rel=1e-6)  # the rows' returns run in float32
+    assert statistics._var.item() == pytest.approx(returns.var(unbiased=False).item(), rel=1e-5)
 
 
 def test_returns_that_never_vary_give_a_finite_factor_and_the_state_round_trips():
@@ -63,4 +57,5 @@ def test_returns_that_never_vary_give_a_finite_factor_and_the_state_round_trips(
     assert math.isfinite(scale.update())
     other = ReturnScale(rows=3, gamma=0.99, device="cpu")
     other.restore(scale.state())
-    assert other.state() == scale.state()
+    assert other.factor == scale.factor and other.state().keys() == scale.state().keys()
+    assert all(torch.equal(other.state()[name], value) for name, value in scale.state().items())

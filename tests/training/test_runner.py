@@ -12,6 +12,7 @@ from multipick.training.checkpoint import (
     read_checkpoint,
     resolve_checkpoint,
 )
+from multipick.training.return_scale import ReturnScale
 from multipick.training.run import run_training
 from multipick.training.validation import Validation
 
@@ -470,6 +471,8 @@ def test_a_run_scales_the_rewards_it_learns_from_and_resumes_its_factor(tiny_con
     for step, (raw, scaled) in enumerate(zip(logged, learned)):
         assert torch.allclose(scaled, raw * factors[step // steps])
     saved = read_checkpoint(f"{first['run_dir']}/model_2.pt")["infos"]["return_scale"]
-    assert saved["count"] == 2 * steps * rows  # two rollouts counted
+    assert int(saved["count"]) == 2 * steps * rows  # two rollouts counted
+    kept = ReturnScale(rows, 0.99, "cpu")
+    kept.restore(saved)
     resumed = run_training(tiny_config(scale_rewards=True, iterations=1), resume=first["run_dir"], quiet=True)
-    assert resumed["history"][0]["reward_factor"] == saved["factor"]  # the resumed run goes on with its factor
+    assert resumed["history"][0]["reward_factor"] == kept.factor  # the resumed run goes on with its factor
