@@ -31,6 +31,8 @@ class TaskConfig:
     """Add to each listed obstacle, per link, the vector from the link's closest point to the obstacle's nearest point ('default' and 'full' sets)."""
     near_gaps: bool = False
     """Add to each listed obstacle its link gaps' last 5 cm magnified: gap / 0.05 clipped to [-1, 1] ('default' and 'full' sets)."""
+    bunch_gaps: bool = False
+    """Add to each listed obstacle the gap of the bunch the collector carries (the collector's rows; 1 when it carries none, and for the picker) ('default' and 'full' sets)."""
     picker_base: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Where the picker's base (joint 1) sits on the platform (m); the world frame's origin by default."""
     picker_base_yaw_deg: float = 0.0
@@ -58,7 +60,7 @@ class TaskConfig:
         check_choice("done_target", self.done_target, DONE_TARGETS)
         check_range("max_steps", self.max_steps, 1)
         check_range("nearest_obstacles", self.nearest_obstacles, 0, 64)
-        for option in ("link_offsets", "near_gaps"):
+        for option in ("link_offsets", "near_gaps", "bunch_gaps"):
             if getattr(self, option) and self.observations in ("minimal", "paper"):
                 raise ValueError(f"{option}=True needs the 'default' or 'full' observation set, not {self.observations!r}")
         for agent in self.agents:

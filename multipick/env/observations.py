@@ -47,9 +47,11 @@ class ObservationBuilder:
         max_steps: int,
         link_offsets: bool = False,
         near_gaps: bool = False,
+        bunch_gaps: bool = False,
     ):
         self.link_offsets = link_offsets
         self.near_gaps = near_gaps
+        self.bunch_gaps = bunch_gaps
         self.world = world
         self.agents = agents
         self.observation_set = observation_set
@@ -65,6 +67,7 @@ class ObservationBuilder:
         for i, agent in enumerate(agents):
             role[i, ROLE_SLOTS.index(agent)] = 1.0
         self.role = role  # (A, 2) one-hot role of each agent
+        self.carries_bunches = torch.tensor([agent == "collector" for agent in agents], device=world.device)  # (A,)
 
     # ------------------------------------------------------------------ sizes and bounds
     @property
@@ -113,6 +116,8 @@ class ObservationBuilder:
                     fields.append((f"obstacle_{i}_link_gaps_near", L, -1.0, 1.0))
                 if self.link_offsets:
                     fields.append((f"obstacle_{i}_link_offsets", 3 * L, -DISTANCE_BOUND, DISTANCE_BOUND))
+                if self.bunch_gaps:
+                    fields.append((f"obstacle_{i}_bunch_gap", 1, GAP_LOW, GAP_HIGH))
             return fields
 
         obstacles = [field for i in range(self.num_listed + self.num_padding) for field in obstacle(i)]
@@ -284,6 +289,8 @@ class ObservationBuilder:
                 features.append((gaps / NEAR_RANGE).clamp(-1.0, 1.0))
             if self.link_offsets:
                 features.append(self._link_offsets())
+            if self.bunch_gaps:
+                features.append(self._bunch_gaps())
         features = torch.cat(features, dim=-1) * present.to(dtype).unsqueeze(-1)  # (B, A, K, F)
         if self.num_listed < K:
             score = torch.where(present, relative.norm(dim=-1), torch.full_like(present, math.inf, dtype=dtype))
@@ -305,6 +312,14 @@ class ObservationBuilder:
         closest = segment_point(world.link_capsules, world.closest_param)  # (B, A, L, K, 3)
         offset = point_obb_offset(closest, o.centre[:, None, None], o.rotation[:, None, None], o.half_extents[:, None, None])
         return offset.transpose(2, 3).flatten(3)
+
+    def _bunch_gaps(self) -> torch.Tensor:
+        """Per obstacle, the carried bunch's gap in the collector's rows and ``GAP_HIGH`` in the
+        others, ``(B, A, K, 1)`` (the world's gap is ``FAR`` while nothing is carried)."""
+        world = self.world
+        B, A, K = world.num_worlds, world.num_arms, world.scene.num_obstacles
+        gap = world.bunch_gap.clamp_max(GAP_HIGH).unsqueeze(1).expand(B, A, K)
+        return torch.where(self.carries_bunches[:, None], gap, GAP_HIGH).unsqueeze(-1)
 
     def _other_arm(self, q: torch.Tensor, tool: torch.Tensor) -> list[torch.Tensor]:
         """The other arm's joint angles (sin, cos) and tool point; zeros when the task has one arm."""

@@ -59,7 +59,7 @@ class VecEnv:
         task.bind(self.world)
         self.observer = ObservationBuilder(
             self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps,
-            link_offsets=config.link_offsets, near_gaps=config.near_gaps,
+            link_offsets=config.link_offsets, near_gaps=config.near_gaps, bunch_gaps=config.bunch_gaps,
         )
         self._motion_terms = torch.compile(motion_terms, dynamic=False) if compile else motion_terms
         # The observations and the critic's state, each with the task's phases and progress: one kernel each

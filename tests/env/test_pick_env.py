@@ -172,6 +172,43 @@ def test_near_gaps_magnify_the_last_centimetres_of_each_listed_link_gap():
         multipick.make_env("dual", observations="paper", near_gaps=True)
 
 
+def test_bunch_gaps_list_the_carried_bunchs_gap_to_each_listed_obstacle_in_the_collectors_rows():
+    env = multipick.make_vec_env("dual", num_envs=64, seed=3, bunch_gaps=True)
+    plain = multipick.make_vec_env("dual", num_envs=64, seed=3)
+    M = env.config.nearest_obstacles
+    assert env.observation_dim == plain.observation_dim + M
+    layout = {name: slice(start, stop) for name, start, stop in env.observer.agent_layout()}
+    # Every collector carries a bunch (the flag set by hand, alike in both batches)
+    world = env.world
+    world.carrying[:] = True
+    plain.world.carrying[:] = True
+    obs, *_ = env.step({agent: torch.zeros(64, 4) for agent in env.agents})
+    plain_obs, *_ = plain.step({agent: torch.zeros(64, 4) for agent in env.agents})
+    carrying, checked = world.carrying, 0
+    for a, agent in enumerate(env.agents):
+        tool = world.tool_point[:, a]  # (B, 3)
+        for i in range(M):
+            gap = obs[agent][:, layout[f"obstacle_{i}_bunch_gap"]].squeeze(-1)  # (B,)
+            present = obs[agent][:, layout[f"obstacle_{i}_present"]].squeeze(-1) > 0
+            assert torch.equal(gap[~present], torch.zeros_like(gap[~present]))
+            if agent != "collector":
+                assert torch.equal(gap[present], torch.ones_like(gap[present]))
+                continue
+            # The listed obstacle's slot, found by its centre relative to the tool
+            centre = obs[agent][:, layout[f"obstacle_{i}_centre"]] + tool  # (B, 3)
+            slot = (world.obstacles.centre - centre[:, None]).norm(dim=-1).argmin(dim=-1)  # (B,)
+            expected = world.bunch_gap.gather(1, slot[:, None]).squeeze(-1).clamp_max(1.0)
+            expected = torch.where(carrying, expected, torch.ones_like(expected))
+            assert torch.allclose(gap[present], expected[present], atol=1e-5)
+            checked += int((present & carrying).sum())
+        kept = torch.cat([obs[agent][:, s] for name, s in layout.items() if not name.endswith("_bunch_gap")], dim=1)
+        assert torch.allclose(kept, plain_obs[agent], atol=1e-6)
+    assert checked > 50
+    assert bool((world.bunch_gap[carrying] < 1.0).any())  # some carried bunches near an obstacle
+    with pytest.raises(ValueError, match="bunch_gaps.*'default' or 'full'.*'minimal'"):
+        multipick.make_env("dual", observations="minimal", bunch_gaps=True)
+
+
 def test_apf_reward_is_selectable():
     env = multipick.make_vec_env("pick", num_envs=16, seed=0, obstacle_reward="apf", rho=0.3, k_r=0.01)
     total = 0.0

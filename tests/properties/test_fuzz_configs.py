@@ -86,6 +86,7 @@ def shared_overrides(draw) -> dict:
         "nearest_obstacles": draw(st.integers(0, 8)),
         "link_offsets": observations in ("default", "full") and draw(st.booleans()),
         "near_gaps": observations in ("default", "full") and draw(st.booleans()),
+        "bunch_gaps": observations in ("default", "full") and draw(st.booleans()),
     }
 
 
