@@ -67,7 +67,6 @@ class ObservationBuilder:
         for i, agent in enumerate(agents):
             role[i, ROLE_SLOTS.index(agent)] = 1.0
         self.role = role  # (A, 2) one-hot role of each agent
-        self.carries_bunches = torch.tensor([agent == "collector" for agent in agents], device=world.device)  # (A,)
 
     # ------------------------------------------------------------------ sizes and bounds
     @property
@@ -315,11 +314,10 @@ class ObservationBuilder:
 
     def _bunch_gaps(self) -> torch.Tensor:
         """Per obstacle, the carried bunch's gap in the collector's rows and ``GAP_HIGH`` in the
-        others, ``(B, A, K, 1)`` (the world's gap is ``FAR`` while nothing is carried)."""
-        world = self.world
-        B, A, K = world.num_worlds, world.num_arms, world.scene.num_obstacles
-        gap = world.bunch_gap.clamp_max(GAP_HIGH).unsqueeze(1).expand(B, A, K)
-        return torch.where(self.carries_bunches[:, None], gap, GAP_HIGH).unsqueeze(-1)
+        others, ``(B, A, K, 1)`` (the world's gap is ``FAR`` while nothing is carried, which the
+        observation's bounds clip to ``GAP_HIGH``)."""
+        collector = self.role[:, ROLE_SLOTS.index("collector"), None] > 0  # (A, 1), from the role one-hot
+        return torch.where(collector, self.world.bunch_gap.unsqueeze(1), GAP_HIGH).unsqueeze(-1)
 
     def _other_arm(self, q: torch.Tensor, tool: torch.Tensor) -> list[torch.Tensor]:
         """The other arm's joint angles (sin, cos) and tool point; zeros when the task has one arm."""
