@@ -85,6 +85,24 @@ class CollisionCauses:
         return {cause: count / episodes for cause, count in sorted(self.counts.items(), key=lambda item: -item[1])}
 
 
+def outcomes_by(values: torch.Tensor, outcomes: list[str]) -> dict[int, dict[str, int]]:
+    """How the episodes ended, grouped by one integer per episode (its scene's obstacles, its bunches placed).
+
+    Args:
+        values: One integer per episode, ``(E,)``.
+        outcomes: ``success``, ``collision`` or ``timeout`` per episode.
+
+    Returns:
+        For each value, lowest first: ``episodes`` and the counts of ``success``, ``collision`` and ``timeout``.
+    """
+    groups: dict[int, dict[str, int]] = {}
+    for value, outcome in zip(values.tolist(), outcomes):
+        group = groups.setdefault(int(value), {"episodes": 0, "success": 0, "collision": 0, "timeout": 0})
+        group["episodes"] += 1
+        group[outcome] += 1
+    return dict(sorted(groups.items()))
+
+
 def evaluate_method(
     method: str,
     task: str,
@@ -121,8 +139,10 @@ def evaluate_method(
         ``first_move_ms`` (single-world time before the first move; but for RRT-Connect's,
         measured before the episodes, which then start warm), ``no_path`` (RRT-Connect
         queries that found none), ``collision_causes`` (the share of episodes ending in each kind
-        of contact, see :class:`CollisionCauses`) and ``per_episode`` lists for comparisons on
-        common scenes.
+        of contact, see :class:`CollisionCauses`), ``by_obstacles`` (the outcomes grouped by the
+        obstacles in each scene, see :func:`outcomes_by`), ``by_bunches_placed`` (the same grouped by
+        the bunches placed before the episode ended; tasks with a collector) and ``per_episode``
+        lists for comparisons on common scenes.
     """
     check_method(method, task, policy)
     overrides = dict(overrides or {})
@@ -134,10 +154,12 @@ def evaluate_method(
                   else first_move_latency(method, task, seed, overrides, device, policy, apf, shield, fallback))  # fmt: skip
     parts, joint_paths, plan_times, no_path, causes, shielded = [], [], [], 0, CollisionCauses(), []
     fallbacks, blocked_fallbacks, fallback_seconds, fallback_plans, compile_seconds = [], [], 0.0, 0, 0.0
+    obstacle_counts = []  # (count,) per batch: the obstacles of each scene
     for first in range(0, episodes, BATCH):
         count = min(BATCH, episodes - first)
         env = multipick.make_vec_env(task, num_envs=count, seed=seed + first, device=device, **overrides)
         env.autoreset = False
+        obstacle_counts.append(env.world.obstacles.present.sum(dim=-1).cpu())
         if policy is not None and method in POLICY_METHODS:
             policy.check_env(env)
         if recording is not None:
@@ -164,6 +186,9 @@ def evaluate_method(
     tool_path = results.stats[agents[0]]["path_length"]
     joint_path = torch.cat(joint_paths)
     planning = sum(plan_times)
+    outcomes = results.outcomes()
+    if "collector" in agents:
+        summary["by_bunches_placed"] = outcomes_by(results.stats[agents[0]]["bunches_placed"].round().long(), outcomes)
     summary.update(
         method=method,
         task=task,
@@ -176,6 +201,7 @@ def evaluate_method(
         first_move_ms=first_move if first_move is not None else 1e3 * statistics.median(plan_times),
         no_path=no_path,
         collision_causes=causes.shares(episodes),
+        by_obstacles=outcomes_by(torch.cat(obstacle_counts), outcomes),
         **shield_figures(torch.cat(shielded) if shielded else None, compile_seconds),
         **fallback_figures(*((torch.cat(fallbacks), torch.cat(blocked_fallbacks)) if fallbacks else (None, None)),
                            fallback_seconds, fallback_plans),  # fmt: skip
@@ -326,6 +352,22 @@ def common_paths(results: list[dict]) -> dict:
     return table
 
 
+def outcome_lines(result: dict, indent: str = "  ") -> list[str]:
+    """The success rate by the obstacles in the scene, and how the episodes that failed ended by the
+    bunches placed before the end (tasks with a collector), as printed."""
+    lines = []
+    if result.get("by_obstacles"):
+        groups = ", ".join(
+            f"{count}: {g['success'] / g['episodes']:.1%} of {g['episodes']}" for count, g in result["by_obstacles"].items()
+        )
+        lines.append(f"{indent}success by obstacles in the scene: {groups}")
+    failed = {placed: g for placed, g in result.get("by_bunches_placed", {}).items() if g["collision"] or g["timeout"]}
+    if failed:
+        groups = "; ".join(f"{placed}: {g['collision']} collided, {g['timeout']} timed out" for placed, g in failed.items())
+        lines.append(f"{indent}failed episodes by bunches placed before the end: {groups}")
+    return lines
+
+
 def format_comparison(results: list[dict], common: dict) -> str:
     """The side-by-side table as printed."""
     first = results[0]
@@ -355,6 +397,7 @@ def format_comparison(results: list[dict], common: dict) -> str:
             lines.append(f"  {r['method']} decides {reference['decision_ms_per_target'] / r['decision_ms_per_target']:.0f}× "
                          f"faster per target than rrt-connect" + (f" (by round: {ratios})" if ratios else ""))  # fmt: skip
     for r in results:
+        lines += outcome_lines(r, indent=f"  {r['method']}: ")
         if "shielded_steps_per_episode" in r:
             compiled = (f"; its contact test compiled in {r['shield_compile_seconds']:.1f} s before the first step, "
                         "outside the decision time" if r.get("shield_compile_seconds") else "")  # fmt: skip

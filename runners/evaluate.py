@@ -26,6 +26,7 @@ from runners.comparison import (
     common_paths,
     evaluate_method,
     format_comparison,
+    outcome_lines,
 )
 from runners.pipeline import format_pipeline, run_pipeline
 from runners.play import parse_overrides
@@ -347,6 +348,7 @@ def format_table(result: dict) -> str:
     if result.get("collision_causes"):
         causes = ", ".join(f"{cause} {share:.1%}" for cause, share in result["collision_causes"].items())
         lines.append(f"  collisions by what touched (share of episodes): {causes}")
+    lines += outcome_lines(result)
     header = f"  {'agent':<10}{'path m':>8}" + "".join(f"{t:>10}" for t in REWARD_TERMS) + f"{'total':>10}"
     lines.append(header)
     for agent, row in result["agents"].items():

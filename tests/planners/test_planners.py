@@ -178,6 +178,12 @@ def test_methods_share_the_scenes_and_report_paths_and_times():
         assert result["decision_ms_per_target"] > 0 and result["first_move_ms"] > 0
     assert rrt["success_rate"] == 1.0 and rrt["planning_ms_per_target"] > 0 and rrt["no_path"] == 0
     assert rrt["joint_path_rad_success"] > 0 and rrt["tool_path_m_success"] > 0
+    env = multipick.make_vec_env("pick", num_envs=4, seed=11)  # the same scenes
+    counts = env.world.obstacles.present.sum(dim=-1).tolist()
+    for result in (rrt, apf):  # the outcomes grouped by each scene's obstacles
+        assert {k: g["episodes"] for k, g in result["by_obstacles"].items()} == {k: counts.count(k) for k in set(counts)}
+        assert sum(g["success"] for g in result["by_obstacles"].values()) == sum(result["per_episode"]["success"])
+        assert "by_bunches_placed" not in result  # pick has no collector
 
 
 def test_evaluate_compares_planners(capsys, tmp_path):

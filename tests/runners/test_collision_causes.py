@@ -1,10 +1,11 @@
-"""``evaluate``'s collision causes: what each episode that ended in a collision touched."""
+"""``evaluate``'s breakdowns: what each episode that ended in a collision touched, and the outcomes
+grouped by the scene's obstacles and by the bunches placed."""
 
 import torch
 
 import multipick
 from multipick.env.episodes import run_episodes
-from runners.comparison import CollisionCauses
+from runners.comparison import CollisionCauses, outcome_lines, outcomes_by
 
 
 def test_causes_count_each_crashed_episode_under_what_it_touched():
@@ -21,3 +22,18 @@ def test_causes_count_each_crashed_episode_under_what_it_touched():
     assert results.outcomes() == ["collision", "timeout", "timeout"]
     assert causes.counts == {"picker–obstacle": 1}
     assert causes.shares(3) == {"picker–obstacle": 1 / 3}
+
+
+def test_outcomes_group_by_one_integer_per_episode_and_print_the_failures():
+    outcomes = ["success", "collision", "success", "timeout", "success"]
+    by_obstacles = outcomes_by(torch.tensor([3, 5, 5, 3, 6]), outcomes)
+    assert list(by_obstacles) == [3, 5, 6]
+    assert by_obstacles[3] == {"episodes": 2, "success": 1, "collision": 0, "timeout": 1}
+    assert by_obstacles[5] == {"episodes": 2, "success": 1, "collision": 1, "timeout": 0}
+    by_placed = outcomes_by(torch.tensor([3, 1, 3, 2, 3]), outcomes)
+    lines = outcome_lines({"by_obstacles": by_obstacles, "by_bunches_placed": by_placed})
+    assert lines == [
+        "  success by obstacles in the scene: 3: 50.0% of 2, 5: 50.0% of 2, 6: 100.0% of 1",
+        "  failed episodes by bunches placed before the end: 1: 1 collided, 0 timed out; 2: 0 collided, 1 timed out",
+    ]
+    assert outcome_lines({}) == []
