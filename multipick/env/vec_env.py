@@ -276,6 +276,7 @@ class VecEnv:
         geometry_before = world.geometry()
         capsules_before = world.link_capsules
         param_before = world.closest_param
+        gap_before = world.obstacle_gap
         tool_before = world.tool_point
         obstacle_before = world.obstacle_clearance() if self.blocked_move_margin else None  # (B, A) or None
         world.move(action)
@@ -291,6 +292,7 @@ class VecEnv:
             world.link_capsules,
             param_before,
             world.obstacle_gap,
+            gap_before,
             world.link_radii,
             world.obstacles.centre,
             world.obstacle_support,

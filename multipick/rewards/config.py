@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from multipick.configuration import check_choice, check_range
 
-OBSTACLE_REWARDS = ("directional", "apf")
+OBSTACLE_REWARDS = ("directional", "apf", "closing")
 GUIDANCE_REWARDS = ("best", "progress")
 COLLISION_PAYERS = ("team", "contact")
 
@@ -24,11 +24,13 @@ class RewardConfig:
     guidance: str = "best"
     """Guidance term: 'best' (SPEC: ``k1`` × the gap to the best distance so far, every step) or 'progress' (``k1`` × the step's own progress: a potential, so a detour pays back)."""
     obstacle_reward: str = "directional"
-    """Obstacle term: 'directional' (the paper's) or 'apf' (classic potential field, the ablation)."""
+    """Obstacle term: 'directional' (the paper's), 'apf' (classic potential field, the ablation) or 'closing' (``k_close`` × the share of each gap within ``rho`` that a step closes)."""
     k_r: float = 0.002
     """Obstacle repulsion weight."""
     rho: float = 0.05
     """Influence range of the obstacle repulsion (m)."""
+    k_close: float = 0.1
+    """Weight of the closing repulsion (``obstacle_reward="closing"``): a step that closes a gap ``d`` by ``δ`` pays ``k_close · δ / d``."""
     eps: float = 0.005
     """Smallest gap used in 1/d, so the penalty stays finite (m)."""
     obstacle_clip: float = 0.1
@@ -58,6 +60,7 @@ class RewardConfig:
         check_range("eps", self.eps, 0.0, open_low=True)
         check_range("obstacle_clip", self.obstacle_clip, 0.0)
         check_range("k_r", self.k_r, 0.0)
+        check_range("k_close", self.k_close, 0.0)
         check_range("k_obs", self.k_obs, high=0.0)
         check_range("k_flex", self.k_flex, high=0.0)
         check_range("k_t", self.k_t, high=0.0)

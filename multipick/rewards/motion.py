@@ -19,6 +19,7 @@ def motion_terms(
     capsules_after: torch.Tensor,
     closest_param_before: torch.Tensor,
     obstacle_gap_after: torch.Tensor,
+    obstacle_gap_before: torch.Tensor,
     link_radii: torch.Tensor,
     obstacle_centre: torch.Tensor,
     obstacle_support: torch.Tensor,
@@ -39,6 +40,7 @@ def motion_terms(
         closest_param_before: Segment parameter of each capsule's point closest to each obstacle
             before the move, ``(B, A, L, K)``.
         obstacle_gap_after: Capsule–obstacle distances after the move, ``(B, A, L, K)``.
+        obstacle_gap_before: The same before the move, ``(B, A, L, K)`` (the closing term).
         link_radii: ``(A, L)``.
         obstacle_centre: ``(B, K, 3)``.
         obstacle_support: Obstacle half-widths along the world axes, ``(B, K, 3)``.
@@ -73,6 +75,10 @@ def motion_terms(
             config.eps,
             config.obstacle_clip,
             solid,
+        )
+    elif config.obstacle_reward == "closing":
+        obstacle = terms.obstacle_closing(
+            obstacle_gap_before, obstacle_gap_after, config.k_close, config.rho, config.eps, config.obstacle_clip, solid
         )
     else:
         obstacle = terms.obstacle_apf(obstacle_gap_after, config.k_r, config.rho, config.eps, config.obstacle_clip, solid)

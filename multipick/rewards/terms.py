@@ -117,6 +117,38 @@ def obstacle_apf(
     return -(k_r * field.sum(dim=(-1, -2))).clamp_max(clip)
 
 
+def obstacle_closing(
+    gap_before: torch.Tensor,
+    gap_after: torch.Tensor,
+    k_close: float,
+    rho: float,
+    eps: float,
+    clip: float,
+    solid: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Repulsion by how fast a gap closes: a step that takes a link nearer an obstacle pays the share
+    of the remaining gap it closed, so a quick approach pays more than a slow one to the same gap.
+
+    ``R = −k_close Σ_i Σ_j [d'_ij ≤ rho] max(0, d_ij − d'_ij) / max(d'_ij, eps)``, clipped at ``−clip``,
+    with ``d`` and ``d'`` the gaps before and after the step. Over a slow approach from ``rho`` to ``d``
+    the terms add up to about ``k_close · ln(rho / d)``; a step that stands still or moves away pays nothing.
+
+    Args:
+        gap_before: Capsule–obstacle distances before the step, ``(B, A, L, K)``.
+        gap_after: Capsule–obstacle distances after the step, ``(B, A, L, K)``.
+        solid: The obstacles that repel, ``(B, K)`` bool (None: all).
+
+    Returns:
+        ``(B, A)`` penalty (≤ 0).
+    """
+    closing = (gap_before - gap_after).clamp_min(0.0)
+    inside = gap_after <= rho
+    if solid is not None:
+        inside = inside & solid[:, None, None, :]
+    share = torch.where(inside, closing / gap_after.clamp_min(eps), torch.zeros_like(gap_after))
+    return -(k_close * share.sum(dim=(-1, -2))).clamp_max(clip)
+
+
 # ---------------------------------------------------------------------- collisions
 def collision(
     collided: torch.Tensor, flexible_penetration: torch.Tensor, k_obs: float | torch.Tensor, k_flex: float

@@ -114,10 +114,14 @@ def test_after_the_last_cut_the_picker_goes_home_or_stays_where_it_cut(done_targ
     cut_at = world.tool_point[0, 0].clone()  # the picker has not moved since the last cut
     assert _phases(env) == ["done", "carry"]
     target = task.targets(world)[0, 0]
+    waiting = _still(env)[-1]["picker"]["time"]  # while the collector carries the last bunch
     if done_target == "home":
         assert torch.equal(target, world.home_tool[0])
+        assert waiting == pytest.approx(K_T / (cut_at - world.home_tool[0]).norm().item(), rel=1e-4)
     else:
         assert torch.equal(target, cut_at) and not torch.allclose(cut_at, world.home_tool[0])
+        # a target it stands on: D_s0 ≈ 0, so each step of the wait pays k_t at its clamp, k_t / 1 mm
+        assert waiting == pytest.approx(K_T / 1e-3, rel=1e-4)
         # It stays there however the arm moves afterwards, until the next episode starts it at home
         _place(env, picker=world.start_q[0])
         _still(env)

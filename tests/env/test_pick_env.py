@@ -6,6 +6,7 @@ import torch
 
 import multipick
 from multipick.geometry.distance import point_obb_signed_distance
+from multipick.rewards import terms
 
 
 def _random_actions(env, rng):
@@ -88,7 +89,7 @@ def test_truncation_at_the_step_limit():
 def test_overrides_reject_unknown_fields_and_bad_values():
     with pytest.raises(ValueError, match="unknown task field 'num_obstacle'"):
         multipick.make_env("pick", num_obstacle=3)
-    with pytest.raises(ValueError, match="obstacle_reward='fancy'.*'directional', 'apf'"):
+    with pytest.raises(ValueError, match="obstacle_reward='fancy'.*'directional', 'apf', 'closing'"):
         multipick.make_env("pick", obstacle_reward="fancy")
     with pytest.raises(ValueError, match="num_obstacles"):
         multipick.make_vec_env("pick", num_envs=2, num_obstacles=-1)
@@ -216,6 +217,27 @@ def test_apf_reward_is_selectable():
         _, _, _, _, infos = env.step({"picker": torch.zeros(16, 4)})
         total += infos["picker"]["reward_terms"]["obstacle"].sum().item()
     assert total < 0  # standing still near obstacles costs under APF
+
+
+def test_closing_reward_pays_each_step_for_the_gaps_it_closed():
+    env = multipick.make_vec_env("pick", num_envs=32, seed=3, obstacle_reward="closing", k_close=0.1, obstacle_clip=0.5)
+    env.autoreset = False
+    still = {agent: torch.zeros(32, 4) for agent in env.agents}
+    _, _, _, _, infos = env.step(still)
+    assert all(bool((infos[agent]["reward_terms"]["obstacle"] == 0).all()) for agent in env.agents)
+    generator, paid = torch.Generator().manual_seed(0), 0.0
+    for _ in range(30):
+        before = env.world.obstacle_gap.clone()
+        actions = {agent: torch.rand(32, 4, generator=generator) * 2 - 1 for agent in env.agents}
+        _, _, _, _, infos = env.step(actions)
+        expected = terms.obstacle_closing(before, env.world.obstacle_gap, 0.1, env.config.rewards.rho,
+                                          env.config.rewards.eps, 0.5, env.world.solid)  # fmt: skip
+        running = env.steps > 0  # worlds whose episode did not end (a reset redraws the gaps)
+        for a, agent in enumerate(env.agents):
+            term = infos[agent]["reward_terms"]["obstacle"]
+            assert torch.allclose(term[running], expected[running, a], atol=1e-6)
+            paid += term.sum().item()
+    assert paid < 0
 
 
 def test_observation_layout_names_the_features():

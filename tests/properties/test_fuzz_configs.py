@@ -78,6 +78,7 @@ def shared_overrides(draw) -> dict:
         "rho": draw(st.floats(0.01, 0.15)),
         "eps": draw(st.floats(0.001, 0.02)),
         "k_r": draw(st.floats(0.0, 0.05)),
+        "k_close": draw(st.floats(0.0, 1.0)),
         "obstacle_clip": draw(st.floats(0.0, 1.0)),
         "action_step_deg": draw(st.floats(0.5, 8.0)),
         "tol": draw(st.floats(0.003, 0.05)),

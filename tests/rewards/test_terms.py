@@ -90,6 +90,29 @@ def test_the_same_moves_cost_under_classic_apf():
     assert terms.obstacle_apf(torch.full((1, 1, 1, 1), 0.2), k_r=0.01, rho=0.1, eps=0.005, clip=10.0).item() == 0.0
 
 
+def _closing(before, after, k_close=0.1, rho=0.05, eps=0.005, clip=10.0, solid=None):
+    gap = lambda d: torch.tensor(d).view(1, 1, -1, 1)  # noqa: E731 one arm, its links, one obstacle
+    return terms.obstacle_closing(gap(before), gap(after), k_close, rho, eps, clip, solid).item()
+
+
+def test_the_closing_term_pays_the_share_of_the_gap_a_step_closes():
+    # 0.04 → 0.02: half of what is left closed, 0.02 / 0.02 = 1 → −k_close
+    assert _closing([0.04], [0.02]) == pytest.approx(-0.1, rel=1e-5)
+    # the same gap reached in one quick step from 0.05 pays more than a slow step from 0.025
+    assert _closing([0.05], [0.02]) < _closing([0.025], [0.02]) < 0
+    # two links add up; below eps the gap counts as eps: 0.01 / 0.005 = 2
+    assert _closing([0.04, 0.012], [0.02, 0.002]) == pytest.approx(-0.1 * (1 + 2), rel=1e-5)
+    assert _closing([0.04], [0.002], clip=0.25) == pytest.approx(-0.25)
+
+
+def test_the_closing_term_spares_still_or_receding_links_and_far_or_harmless_obstacles():
+    assert _closing([0.02], [0.02]) == 0.0  # standing still (a blocked move)
+    assert _closing([0.02], [0.03]) == 0.0  # moving away
+    assert _closing([0.2], [0.1]) == 0.0  # still beyond rho after the step
+    assert _closing([0.04], [0.02], solid=torch.tensor([[False]])) == 0.0
+    assert _closing([0.04], [0.02], solid=torch.tensor([[True]])) < 0.0
+
+
 def test_an_obstacle_outside_the_corridor_or_beyond_rho_costs_nothing():
     assert _directional(_link_and_box([0.3, 0.0, 0.1], [0.0, 0.0, 0.002])) == 0.0  # beside the corridor
     assert _directional(_link_and_box([0.05, 0.0, 0.3], [0.0, 0.0, 0.002])) == 0.0  # gap 0.26 > rho
