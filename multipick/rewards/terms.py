@@ -110,11 +110,7 @@ def obstacle_apf(
     Returns:
         ``(B, A)`` penalty (≤ 0).
     """
-    inside = distance <= rho
-    if solid is not None:
-        inside = inside & solid[:, None, None, :]
-    field = torch.where(inside, 1.0 / distance.clamp_min(eps) - 1.0 / rho, torch.zeros_like(distance))
-    return -(k_r * field.sum(dim=(-1, -2))).clamp_max(clip)
+    return _gap_repulsion(distance, 1.0 / distance.clamp_min(eps) - 1.0 / rho, k_r, rho, clip, solid)
 
 
 def obstacle_closing(
@@ -141,12 +137,25 @@ def obstacle_closing(
     Returns:
         ``(B, A)`` penalty (≤ 0).
     """
-    closing = (gap_before - gap_after).clamp_min(0.0)
-    inside = gap_after <= rho
+    share = (gap_before - gap_after).clamp_min(0.0) / gap_after.clamp_min(eps)
+    return _gap_repulsion(gap_after, share, k_close, rho, clip, solid)
+
+
+def _gap_repulsion(
+    gap: torch.Tensor, field: torch.Tensor, weight: float, rho: float, clip: float, solid: torch.Tensor | None
+) -> torch.Tensor:
+    """``−weight Σ_i Σ_j field_ij`` over the link–obstacle pairs whose ``gap`` is within ``rho`` and
+    whose obstacle is solid, clipped at ``−clip``: the sum the gap-based obstacle terms share.
+
+    Args:
+        gap: Capsule–obstacle distances after the step, ``(B, A, L, K)``.
+        field: Each pair's penalty before the weight, ``(B, A, L, K)``.
+        solid: The obstacles that repel, ``(B, K)`` bool (None: all).
+    """
+    inside = gap <= rho
     if solid is not None:
         inside = inside & solid[:, None, None, :]
-    share = torch.where(inside, closing / gap_after.clamp_min(eps), torch.zeros_like(gap_after))
-    return -(k_close * share.sum(dim=(-1, -2))).clamp_max(clip)
+    return -(weight * torch.where(inside, field, torch.zeros_like(field)).sum(dim=(-1, -2))).clamp_max(clip)
 
 
 # ---------------------------------------------------------------------- collisions
