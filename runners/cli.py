@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+from runners.shared_cores import own_processes, running_processes, share_busy_cores
 
 # Each subcommand's module and help line; a module is imported only when its subcommand runs (or
 # for the full help), so a command starts without loading what only the others need.
@@ -34,6 +37,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Runs a subcommand; bad input ends with one line on stderr and exit status 2."""
+    if argv is None:  # the command itself, torch not imported yet: see runners/shared_cores.py
+        notice = share_busy_cores(running_processes(), own_processes(), os.environ)
+        if notice:
+            print(notice, file=sys.stderr, flush=True)
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     args = parser.parse_args(argv)
