@@ -17,11 +17,21 @@ THREAD_SETTINGS = ("OMP_NUM_THREADS", "OMP_WAIT_POLICY")
 """Environment variables that, when set, leave the thread settings to the user."""
 
 
+LIGHT_COMMANDS = ("replay",)
+"""Subcommands that run no kernels of their own (``replay`` hands the recordings to the viewer)."""
+
+
 def is_multipick_command(argv: list[str]) -> bool:
-    """Whether a process's command line runs the ``multipick`` command (its script, directly or
-    through an interpreter)."""
+    """Whether a process's command line runs a ``multipick`` command that computes (its script,
+    directly or through an interpreter, with any subcommand but those of :data:`LIGHT_COMMANDS`)."""
     names = [os.path.basename(arg) for arg in argv[:2]]
-    return names[:1] == ["multipick"] or (len(names) == 2 and names[0].startswith("python") and names[1] == "multipick")
+    if names[:1] == ["multipick"]:
+        rest = argv[1:]
+    elif len(names) == 2 and names[0].startswith("python") and names[1] == "multipick":
+        rest = argv[2:]
+    else:
+        return False
+    return not (rest and rest[0] in LIGHT_COMMANDS)
 
 
 def share_busy_cores(

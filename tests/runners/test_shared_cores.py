@@ -1,6 +1,7 @@
 import os
 import subprocess
 import sys
+import time
 
 from runners.shared_cores import (
     is_multipick_command,
@@ -37,6 +38,7 @@ def test_the_command_is_recognised_by_its_script_only():
     assert is_multipick_command(["python3", "/usr/local/bin/multipick", "train"])
     assert not is_multipick_command(["python", "-m", "pytest", "tests/multipick"])
     assert not is_multipick_command(["vim", "multipick"])  # an argument, not the command
+    assert not is_multipick_command(["/venv/bin/multipick", "replay", "logs/run", "--web"])  # no kernels of its own
 
 
 def test_the_process_table_holds_this_process_and_its_parent():
@@ -47,7 +49,11 @@ def test_the_process_table_holds_this_process_and_its_parent():
         assert os.getpid() in pids and os.getppid() in own
         child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
         try:
-            argv = dict(running_processes())[child.pid]
+            for _ in range(100):  # its command line is empty until the exec is done
+                argv = dict(running_processes()).get(child.pid, [])
+                if argv and argv[-1].endswith("sleep(30)"):
+                    break
+                time.sleep(0.05)
             assert argv[0] == sys.executable and argv[-1].endswith("sleep(30)")
         finally:
             child.kill()
