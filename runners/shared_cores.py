@@ -18,7 +18,7 @@ THREAD_SETTINGS = ("OMP_NUM_THREADS", "OMP_WAIT_POLICY")
 
 
 LIGHT_COMMANDS = ("replay",)
-"""Subcommands that run no kernels of their own (``replay`` hands the recordings to the viewer)."""
+"""Subcommands that do not count as a busy job: ``replay`` mostly hands recordings to the viewer, which may stay open for hours."""
 
 
 def is_multipick_command(argv: list[str]) -> bool:
