@@ -24,14 +24,10 @@ LIGHT_COMMANDS = ("replay",)
 def is_multipick_command(argv: list[str]) -> bool:
     """Whether a process's command line runs a ``multipick`` command that computes (its script,
     directly or through an interpreter, with any subcommand but those of :data:`LIGHT_COMMANDS`)."""
-    names = [os.path.basename(arg) for arg in argv[:2]]
-    if names[:1] == ["multipick"]:
-        rest = argv[1:]
-    elif len(names) == 2 and names[0].startswith("python") and names[1] == "multipick":
-        rest = argv[2:]
-    else:
-        return False
-    return not (rest and rest[0] in LIGHT_COMMANDS)
+    if argv and os.path.basename(argv[0]).startswith("python"):
+        argv = argv[1:]  # the script run by an interpreter
+    subcommand = argv[1] if len(argv) > 1 else None
+    return bool(argv) and os.path.basename(argv[0]) == "multipick" and subcommand not in LIGHT_COMMANDS
 
 
 def share_busy_cores(
