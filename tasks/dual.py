@@ -53,7 +53,7 @@ class DualTask(Task):
     config_class = DualConfig
     training_defaults = {
         "entropy_coef": 0.0, "max_std": 1.0, "learning_epochs": 2, "block_contacts": -20.0, "collision_ramp_iterations": 480,
-        "average_decay": 0.995, "envs_per_worker": 512, "save_interval": 40, "gamma": 0.98,
+        "average_decay": 0.995, "envs_per_worker": 512, "save_interval": 40,
     }  # fmt: skip
     """Bounded action noise and no entropy bonus: without them the learned std of the two
     arms grows past 3 (actions are clipped at ±1, so a larger std costs nothing) and dual never learns.
@@ -76,10 +76,4 @@ class DualTask(Task):
     updates in the same time. The ramp (480 iterations), the average (decay 0.995) and the validation
     (every 40 iterations, at each checkpoint) stay where they were in samples. Seed 3, 30 minutes:
     1781 iterations and 79.1 % alone (82.6 % on a second set of scenes), against 951 and 78.2 % (78.5 %)
-    at 1024 worlds and 525 and 73.8 % (75.2 %) at 2048.
-    A discount of 0.98 rather than the 0.99 of the other tasks (a horizon of about 50 steps rather
-    than 100): the policy learns sooner and ends level. 30 minutes, seed 1: 36.2 % on the validation
-    scenes at iteration 320 against 31.9 %, 78.7 % at 800 against 76.0 %, best 84.7 % against 85.2 %;
-    80.0 % alone against 82.9 %. Seed 2, whose stall with 0.99 lasted to about iteration 560 (7.7 %
-    there, 54.2 % at 840): 68.7 % at 560, 78.3 % at 840, best 79.9 %; 78.1 % alone against 76.4 %.
-    At iteration 920, about where the 15-minute default run ends, 77.9 % and 77.6 % alone."""
+    at 1024 worlds and 525 and 73.8 % (75.2 %) at 2048."""
