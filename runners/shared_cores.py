@@ -16,7 +16,6 @@ from collections.abc import Iterable, MutableMapping
 THREAD_SETTINGS = ("OMP_NUM_THREADS", "OMP_WAIT_POLICY")
 """Environment variables that, when set, leave the thread settings to the user."""
 
-
 LIGHT_COMMANDS = ("replay",)
 """Subcommands that do not count as a busy job: ``replay`` mostly hands recordings to the viewer, which may stay open for hours."""
 
