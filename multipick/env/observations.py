@@ -213,7 +213,7 @@ class ObservationBuilder:
                     best_distance.unsqueeze(-1),
                     to_target / distance.clamp_min(DIRECTION_EPS),
                     (to_target / NEAR_RANGE).clamp(-1.0, 1.0),
-                    torch.nn.functional.one_hot(phase, len(PHASES)).to(q.dtype),
+                    _phase_one_hot(phase).to(q.dtype),
                     self.role.expand(B, A, -1),
                     progress.unsqueeze(1).expand(B, A, 2),
                     obstacle.flatten(2),
@@ -242,7 +242,7 @@ class ObservationBuilder:
                 targets - tool,
                 (targets - tool).norm(dim=-1, keepdim=True),
                 best_distance.unsqueeze(-1),
-                torch.nn.functional.one_hot(phase, len(PHASES)).to(q.dtype),
+                _phase_one_hot(phase).to(q.dtype),
             ),
             dim=-1,
         ).flatten(1)
@@ -272,33 +272,36 @@ class ObservationBuilder:
         dtype = tool.dtype
         relative = obstacles.centre.unsqueeze(1) - tool.unsqueeze(-2)  # (B, A, K, 3)
         present = obstacles.present.unsqueeze(1).expand(B, A, K)
+        order = None  # (B, A, M, 1): the slot listed at each place, nearest the tool first; None: slot order
+        if self.observation_set != "full":
+            score = torch.where(present, relative.norm(dim=-1), torch.full_like(present, math.inf, dtype=dtype))
+            order = _nearest_first(score, self.num_listed).unsqueeze(-1)
+
+        def listed(per_slot: torch.Tensor) -> torch.Tensor:
+            """``(B, A, K, F)`` → ``(B, A, M, F)``: the listed obstacles' rows, in their order."""
+            return per_slot if order is None else torch.gather(per_slot, 2, order.expand(-1, -1, -1, per_slot.shape[-1]))
+
+        # Each block picked out for the listed obstacles before the blocks are joined
+        listed_present = listed(present.to(dtype).unsqueeze(-1))  # (B, A, M, 1)
         features = [
-            relative,
-            obstacles.half_extents.unsqueeze(1).expand(B, A, K, 3),
-            present.to(dtype).unsqueeze(-1),
+            listed(relative),
+            listed(obstacles.half_extents.unsqueeze(1).expand(B, A, K, 3)),
+            listed_present,
         ]
         if self.observation_set != "paper":
-            gaps = world.obstacle_gap.transpose(2, 3)  # (B, A, K, L)
+            gaps = listed(world.obstacle_gap.transpose(2, 3))  # (B, A, M, L)
             features += [
-                rotation_to_6d(obstacles.rotation).unsqueeze(1).expand(B, A, K, 6),
-                obstacles.flexible.to(dtype).unsqueeze(1).expand(B, A, K).unsqueeze(-1),
+                listed(rotation_to_6d(obstacles.rotation).unsqueeze(1).expand(B, A, K, 6)),
+                listed(obstacles.flexible.to(dtype).unsqueeze(1).expand(B, A, K).unsqueeze(-1)),
                 gaps,
             ]
             if self.near_gaps:
                 features.append((gaps / NEAR_RANGE).clamp(-1.0, 1.0))
             if self.link_offsets:
-                features.append(self._link_offsets())
+                features.append(listed(self._link_offsets()))
             if self.bunch_gaps:
-                features.append(self._bunch_gaps())
-        features = torch.cat(features, dim=-1) * present.to(dtype).unsqueeze(-1)  # (B, A, K, F)
-        if self.num_listed < K:
-            score = torch.where(present, relative.norm(dim=-1), torch.full_like(present, math.inf, dtype=dtype))
-            order = score.topk(self.num_listed, dim=-1, largest=False).indices  # (B, A, M)
-            features = torch.gather(features, 2, order.unsqueeze(-1).expand(-1, -1, -1, features.shape[-1]))
-        elif self.observation_set != "full":
-            score = torch.where(present, relative.norm(dim=-1), torch.full_like(present, math.inf, dtype=dtype))
-            order = score.argsort(dim=-1)
-            features = torch.gather(features, 2, order.unsqueeze(-1).expand(-1, -1, -1, features.shape[-1]))
+                features.append(listed(self._bunch_gaps()))
+        features = torch.cat(features, dim=-1) * listed_present  # (B, A, M, F)
         if self.num_padding:
             features = torch.cat((features, features.new_zeros(B, A, self.num_padding, features.shape[-1])), dim=2)
         return features
@@ -325,6 +328,39 @@ class ObservationBuilder:
             return [torch.zeros_like(q), torch.zeros_like(q), torch.zeros_like(tool)]
         other = q.flip(1)
         return [torch.sin(other), torch.cos(other), tool.flip(1)]
+
+
+def _phase_one_hot(phase: torch.Tensor) -> torch.Tensor:
+    """The one-hot of each phase index, ``(..., len(PHASES))`` bool: a comparison, which compiled traces
+    fuse, where ``one_hot`` first checks every index's range."""
+    return phase.unsqueeze(-1) == torch.arange(len(PHASES), device=phase.device)
+
+
+def _nearest_first(score: torch.Tensor, count: int) -> torch.Tensor:
+    """Slots of the ``count`` lowest scores along the last dimension, lowest first, ``(..., count)``.
+
+    Eagerly a ``topk``. In compiled traces each slot's rank is counted instead (the slots scoring lower,
+    or as low in a lower slot): a few comparisons per slot pair that fuse into the observation's loop,
+    where ``topk`` is a library call of its own. The order is the same, apart from ties: equal scores
+    (the empty slots' infinities, whose features are zeros) are listed in slot order.
+    """
+    if not torch.compiler.is_compiling():
+        return score.topk(count, dim=-1, largest=False).indices
+    slots = score.shape[-1]
+    rank = []  # (...,) per slot: the slots listed before it
+    for k in range(slots):
+        before = torch.zeros_like(score[..., k], dtype=torch.int64)
+        for j in range(slots):
+            if j != k:
+                before = before + (score[..., j] < score[..., k] if j > k else score[..., j] <= score[..., k])
+        rank.append(before)
+    places = []
+    for place in range(count):
+        slot = torch.zeros_like(rank[0])
+        for k in range(1, slots):
+            slot = slot + (rank[k] == place) * k
+        places.append(slot)
+    return torch.stack(places, dim=-1)
 
 
 def _bounds(blocks: list[tuple[str, int, float, float]], device) -> tuple[torch.Tensor, torch.Tensor]:

@@ -43,3 +43,22 @@ def test_compiled_step_matches_eager_step():
     for _ in range(20):
         fused.step({agent: torch.rand(B, 4, generator=generator) * 2 - 1 for agent in fused.agents})
     assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs
+
+
+@pytest.mark.parametrize("count", [4, 6])
+def test_compiled_nearest_obstacles_are_listed_in_the_eager_order(count):
+    # The compiled trace counts ranks where the eager code calls topk: the same slots in the same
+    # order, the empty slots (infinite scores, tied) after the present ones
+    from multipick.env.observations import _nearest_first
+
+    generator = torch.Generator().manual_seed(3)
+    score = torch.rand(64, 2, 6, generator=generator)
+    score[torch.rand(64, 2, 6, generator=generator) < 0.3] = float("inf")
+    eager = _nearest_first(score, count)
+    compiled = torch.compile(_nearest_first, dynamic=False, fullgraph=True)(score, count)
+    assert compiled.shape == (64, 2, count)
+    assert torch.equal(score.gather(-1, compiled), score.gather(-1, eager))  # nearest first, ties aside
+    present = torch.isfinite(score.gather(-1, eager))
+    assert torch.equal(compiled[present], eager[present])  # the present obstacles: the very same slots
+    listed = compiled.sort(-1).values
+    assert bool((listed[..., 1:] > listed[..., :-1]).all())  # every slot listed once at most
