@@ -4,6 +4,7 @@ import pytest
 import torch
 
 import multipick
+from multipick.env.observations import _nearest_first
 from multipick.training.agent_rows import AgentRowsEnv
 
 pytestmark = pytest.mark.long
@@ -49,8 +50,6 @@ def test_compiled_step_matches_eager_step():
 def test_compiled_nearest_obstacles_are_listed_in_the_eager_order(count):
     # The compiled trace counts ranks where the eager code calls topk: the same slots in the same
     # order, the empty slots (infinite scores, tied) after the present ones
-    from multipick.env.observations import _nearest_first
-
     generator = torch.Generator().manual_seed(3)
     score = torch.rand(64, 2, 6, generator=generator)
     score[torch.rand(64, 2, 6, generator=generator) < 0.3] = float("inf")
