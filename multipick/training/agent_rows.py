@@ -120,6 +120,19 @@ class AgentRowsEnv(RslVecEnv):
         return own.reshape(self.num_envs, -1), critic.reshape(self.num_envs, -1)
 
 
+def standardized_per_agent(advantages: torch.Tensor, num_agents: int) -> torch.Tensor:
+    """The rollout's advantages ``(T, B * A, 1)`` standardised over each agent's rows apart.
+
+    Row ``w * A + a`` is agent ``a`` of world ``w``; each agent's ``T * B`` advantages get mean 0 and
+    standard deviation 1 of their own, so an arm whose returns spread less weighs as much in the
+    policy's loss as the other.
+    """
+    per_agent = advantages.view(advantages.shape[0], -1, num_agents)  # (T, B, A)
+    mean = per_agent.mean(dim=(0, 1), keepdim=True)
+    std = per_agent.std(dim=(0, 1), keepdim=True)
+    return ((per_agent - mean) / (std + 1e-8)).view_as(advantages)
+
+
 class EpisodeTotals:
     """Counts of finished episodes and their summed reward terms, read out and cleared per iteration.
 

@@ -128,6 +128,8 @@ class TrainConfig:
     """Keep each value update within ``clip_param`` of the old value (PPO2's value clip); False fits the returns freely."""
     scale_rewards: bool = False
     """Divide the rewards PPO learns from by the running standard deviation of the discounted return (``ReturnScale``), so the critic fits values about one; the logged rewards stay in the task's units."""
+    advantages_per_role: bool = False
+    """Standardise the advantages over each arm's rows apart (``standardized_per_agent``) instead of over all rows together; off: on ``dual`` (seed 1, 30 minutes) sooner at first, then level, 79.3 % alone against 82.9 %."""
     mixed_precision: bool | None = None
     """Run the update's network passes in bfloat16 (rsl-rl's autocast; the losses and optimiser stay float32); None: where the device computes bfloat16 natively (``native_bfloat16``)."""
     rollout_bfloat16: bool = False

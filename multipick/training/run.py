@@ -104,7 +104,7 @@ def run_training(
         rollout_bfloat16=config.rollout_bfloat16, collision_ramp=config.collision_ramp(),
         compile_networks=config.compile_networks, replay_schedule=replay_schedule,
         random_episode_start=config.random_episode_start, average_decay=config.average_decay,
-        scale_rewards=config.scale_rewards,
+        scale_rewards=config.scale_rewards, advantages_per_role=config.advantages_per_role,
         imitation=None if not config.imitate_shield else ShieldImitation(
             env, config.imitate_shield, config.imitation_candidates, seed=config.seed + workers.rank,
             from_success=config.imitation_from_success,

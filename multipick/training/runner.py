@@ -20,7 +20,7 @@ import torch.distributed as dist
 from rsl_rl.runners import OnPolicyRunner
 
 from multipick.files import atomic_save
-from multipick.training.agent_rows import AgentRowsEnv
+from multipick.training.agent_rows import AgentRowsEnv, standardized_per_agent
 from multipick.training.checkpoint import (
     AVERAGE_STATE,
     BEST_CHECKPOINT,
@@ -77,6 +77,8 @@ class MultipickRunner(OnPolicyRunner):
             decay per update; validation plays it and checkpoints carry it as the run's policy. 0: none.
         scale_rewards: Divide the rewards PPO learns from by the running standard deviation of the
             discounted return (``ReturnScale``); the logged rewards stay in the task's units.
+        advantages_per_role: Standardise the rollout's advantages over each agent's rows apart
+            (``standardized_per_agent``) instead of over all rows together.
     """
 
     def __init__(
@@ -86,8 +88,10 @@ class MultipickRunner(OnPolicyRunner):
         collision_ramp: CollisionRamp | None = None, compile_networks: bool = False,
         replay_schedule: ReplaySchedule | None = None, random_episode_start: bool = False,
         imitation: ShieldImitation | None = None, average_decay: float = 0.0, scale_rewards: bool = False,
+        advantages_per_role: bool = False,
     ):  # fmt: skip
         self.imitation = imitation
+        self.advantages_per_role = advantages_per_role
         self.workers = workers
         self.random_episode_start = random_episode_start
         self.rollout_bfloat16 = rollout_bfloat16
@@ -244,6 +248,8 @@ class MultipickRunner(OnPolicyRunner):
                     tic = time.monotonic()
                     with self._rollout_precision():
                         alg.compute_returns(obs)
+                    if self.advantages_per_role:  # instead of rsl-rl's standardisation over all rows
+                        alg.storage.advantages = standardized_per_agent(alg.storage.advantages, env.num_agents)
                     reward_factor = None
                     if self.return_scale is not None:  # this rollout's factor; the next one's from every worker's returns
                         reward_factor = self.return_scale.factor

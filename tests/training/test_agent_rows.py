@@ -5,7 +5,11 @@ import torch
 
 import multipick
 from multipick.env.vec_env import REWARD_TERMS
-from multipick.training.agent_rows import AgentRowsEnv, EpisodeTotals
+from multipick.training.agent_rows import (
+    AgentRowsEnv,
+    EpisodeTotals,
+    standardized_per_agent,
+)
 
 
 def make(task="dual", worlds=3, **overrides):
@@ -92,3 +96,15 @@ def test_random_initial_episode_lengths_set_each_worlds_step_count_and_its_time_
     assert two_arms.env.steps.tolist() == [3, 8]
     with pytest.raises(ValueError, match=r"episode lengths must lie in \[0, 10\)"):
         env.episode_length_buf = torch.tensor([0, 10, 0, 0])
+
+
+def test_advantages_standardised_per_agent_keep_each_agents_order():
+    steps, worlds, agents = 4, 5, 2
+    advantages = torch.randn(steps, worlds * agents, 1, generator=torch.Generator().manual_seed(0))
+    advantages[:, 1::2] = advantages[:, 1::2] * 30.0 + 7.0  # the second agent's spread and mean far larger
+    out = standardized_per_agent(advantages, agents)
+    assert out.shape == advantages.shape
+    for a in range(agents):
+        rows, raw = out[:, a::agents], advantages[:, a::agents]  # agent a of every world
+        assert abs(rows.mean().item()) < 1e-5 and abs(rows.std().item() - 1.0) < 1e-5
+        assert torch.allclose(rows, (raw - raw.mean()) / raw.std(), atol=1e-5)

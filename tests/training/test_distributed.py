@@ -54,7 +54,7 @@ if imitation and os.environ["RANK"] == "0":
         self._keep(obs, torch.zeros_like(mean))
 
     ShieldImitation.label = label_all
-config = TrainConfig(imitate_shield=1.0 if imitation else 0.0, scale_rewards=True, task="dual", envs_per_worker=6, iterations=2, minutes=None, steps_per_env=6, hidden_dims=(16, 16),
+config = TrainConfig(imitate_shield=1.0 if imitation else 0.0, scale_rewards=True, advantages_per_role=True, task="dual", envs_per_worker=6, iterations=2, minutes=None, steps_per_env=6, hidden_dims=(16, 16),
                      learning_epochs=2, mini_batches=2, compile_env=False, compile_networks=False, log_root=sys.argv[1], run_name="ranks",
                      validation_episodes=8)
 run_training(config, quiet=True)

@@ -476,3 +476,22 @@ def test_a_run_scales_the_rewards_it_learns_from_and_resumes_its_factor(tiny_con
     kept.restore(saved)
     resumed = run_training(tiny_config(scale_rewards=True, iterations=1), resume=first["run_dir"], quiet=True)
     assert resumed["history"][0]["reward_factor"] == kept.factor  # the resumed run goes on with its factor
+
+
+def test_advantages_per_role_reach_the_update_standardised_for_each_arm(tiny_config, monkeypatch):
+    from rsl_rl.algorithms import PPO
+
+    seen = []
+    update = PPO.update
+
+    def update_watched(self):
+        seen.append(self.storage.advantages.clone())
+        return update(self)
+
+    monkeypatch.setattr(PPO, "update", update_watched)
+    run_training(tiny_config(task="dual", envs_per_worker=8, advantages_per_role=True, validation_episodes=0), quiet=True)
+    assert len(seen) == 2
+    for advantages in seen:  # (T, B * A, 1), row w * A + a
+        for arm in range(2):
+            rows = advantages[:, arm::2]
+            assert abs(rows.mean().item()) < 1e-4 and abs(rows.std().item() - 1.0) < 1e-4
