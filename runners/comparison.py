@@ -20,6 +20,7 @@ import torch
 
 import multipick
 from multipick.env.episodes import EpisodeResults, run_episodes
+from multipick.env.observations import PHASES
 from multipick.env.vec_env import VecEnv
 from multipick.planners.configuration_space import ArmSpace
 from multipick.planners.fallback import FallbackConfig, PlannerFallback
@@ -60,11 +61,14 @@ class CollisionCauses:
     """Counts what each episode that ended in a collision touched (an ``on_step`` callback).
 
     A cause is an agent and a kind of :meth:`World.contact_kinds`, e.g. ``picker–obstacle``; an
-    episode counts once under every cause of its final step.
+    episode counts once under every cause of its final step. ``phases`` counts the same contacts by
+    the touching agent's phase at that step (``observations.PHASES``), e.g. ``picker reach``: the
+    picker on its way to a stem, the collector carrying a bunch, an arm holding at its meeting point.
     """
 
     def __init__(self):
         self.counts: dict[str, int] = {}
+        self.phases: dict[str, int] = {}
 
     def __call__(self, env: VecEnv, actions, rewards, infos, finished) -> None:
         episode = infos[env.agents[0]].get("episode")
@@ -73,16 +77,35 @@ class CollisionCauses:
         crashed = episode["done"] & episode["collided"] & ~finished  # (B,)
         if not bool(crashed.any()):
             return
-        for kind, touching in env.world.contact_kinds().items():
-            for a, agent in enumerate(env.agents):
-                count = int((touching[:, a] & crashed).sum())
+        kinds = env.world.contact_kinds()  # kind -> (B, A) bool
+        phase = env.task.phase(env.world)  # (B, A) index into PHASES
+        for a, agent in enumerate(env.agents):
+            touching = torch.zeros_like(crashed)
+            for kind, touched in kinds.items():
+                count = int((touched[:, a] & crashed).sum())
                 if count:
-                    cause = f"{agent}–{kind}"
-                    self.counts[cause] = self.counts.get(cause, 0) + count
+                    _count(self.counts, f"{agent}–{kind}", count)
+                touching |= touched[:, a]
+            for p, name in enumerate(PHASES):
+                count = int((touching & crashed & (phase[:, a] == p)).sum())
+                if count:
+                    _count(self.phases, f"{agent} {name}", count)
 
     def shares(self, episodes: int) -> dict[str, float]:
         """Each cause's share of all the episodes, most common first."""
-        return {cause: count / episodes for cause, count in sorted(self.counts.items(), key=lambda item: -item[1])}
+        return _shares(self.counts, episodes)
+
+    def phase_shares(self, episodes: int) -> dict[str, float]:
+        """The share of all the episodes that ended with each agent touching in each phase, most common first."""
+        return _shares(self.phases, episodes)
+
+
+def _count(counts: dict[str, int], key: str, count: int) -> None:
+    counts[key] = counts.get(key, 0) + count
+
+
+def _shares(counts: dict[str, int], episodes: int) -> dict[str, float]:
+    return {key: count / episodes for key, count in sorted(counts.items(), key=lambda item: -item[1])}
 
 
 def outcomes_by(values: torch.Tensor, outcomes: list[str]) -> dict[int, dict[str, int]]:
@@ -139,7 +162,8 @@ def evaluate_method(
         ``first_move_ms`` (single-world time before the first move; but for RRT-Connect's,
         measured before the episodes, which then start warm), ``no_path`` (RRT-Connect
         queries that found none), ``collision_causes`` (the share of episodes ending in each kind
-        of contact, see :class:`CollisionCauses`), ``by_obstacles`` (the outcomes grouped by the
+        of contact, see :class:`CollisionCauses`), ``collision_phases`` (the same by the touching
+        agent's phase), ``by_obstacles`` (the outcomes grouped by the
         obstacles in each scene, see :func:`outcomes_by`), ``by_bunches_placed`` (the same grouped by
         the bunches placed before the episode ended; tasks with a collector) and ``per_episode``
         lists for comparisons on common scenes.
@@ -201,6 +225,7 @@ def evaluate_method(
         first_move_ms=first_move if first_move is not None else 1e3 * statistics.median(plan_times),
         no_path=no_path,
         collision_causes=causes.shares(episodes),
+        collision_phases=causes.phase_shares(episodes),
         by_obstacles=outcomes_by(torch.cat(obstacle_counts), outcomes),
         **shield_figures(torch.cat(shielded) if shielded else None, compile_seconds),
         **fallback_figures(*((torch.cat(fallbacks), torch.cat(blocked_fallbacks)) if fallbacks else (None, None)),

@@ -348,6 +348,9 @@ def format_table(result: dict) -> str:
     if result.get("collision_causes"):
         causes = ", ".join(f"{cause} {share:.1%}" for cause, share in result["collision_causes"].items())
         lines.append(f"  collisions by what touched (share of episodes): {causes}")
+    if result.get("collision_phases"):
+        phases = ", ".join(f"{phase} {share:.1%}" for phase, share in result["collision_phases"].items())
+        lines.append(f"  collisions by the touching arm's phase: {phases}")
     lines += outcome_lines(result)
     header = f"  {'agent':<10}{'path m':>8}" + "".join(f"{t:>10}" for t in REWARD_TERMS) + f"{'total':>10}"
     lines.append(header)

@@ -22,6 +22,25 @@ def test_causes_count_each_crashed_episode_under_what_it_touched():
     assert results.outcomes() == ["collision", "timeout", "timeout"]
     assert causes.counts == {"picker–obstacle": 1}
     assert causes.shares(3) == {"picker–obstacle": 1 / 3}
+    assert causes.phases == {"picker reach": 1}  # on its way to the first stem, nothing cut yet
+    assert causes.phase_shares(3) == {"picker reach": 1 / 3}
+
+
+def test_phases_count_each_touching_arm_once_in_the_phase_it_was_in():
+    env = multipick.make_vec_env("dual", num_envs=2, seed=4, num_obstacles=1, min_obstacles=1, max_steps=5)
+    env.autoreset = False
+    o = env.world.obstacles
+    o.present[:, 0], o.flexible[:, 0] = True, False
+    o.rotation[:, 0] = torch.eye(3)
+    o.half_extents[:, 0] = torch.tensor([0.02, 0.02, 0.05])
+    o.centre[:, 0] = torch.tensor([0.0, 0.0, -5.0])
+    o.centre[1, 0] = env.world.tool_point[1, 1]  # world 1: a post through the collector's gripper
+    env.world.hold_point[1, 0] = env.world.tool_point[1, 1]  # which stands at its first hold point
+    causes = CollisionCauses()
+    results = run_episodes(env, lambda obs: {agent: torch.zeros(2, 4) for agent in env.agents}, on_step=causes)
+    assert results.outcomes() == ["timeout", "collision"]
+    assert causes.counts == {"collector–obstacle": 1}
+    assert causes.phases == {"collector hold": 1}
 
 
 def test_outcomes_group_by_one_integer_per_episode_and_print_the_failures():
