@@ -8,17 +8,29 @@ from multipick.env.episodes import run_episodes
 from runners.comparison import CollisionCauses, outcome_lines, outcomes_by
 
 
-def test_causes_count_each_crashed_episode_under_what_it_touched():
-    env = multipick.make_vec_env("dual", num_envs=3, seed=4, num_obstacles=1, min_obstacles=1, max_steps=5)
+def post_scenes(worlds: int):
+    """``dual`` worlds of five steps with one rigid post, out of reach until a test moves it."""
+    env = multipick.make_vec_env("dual", num_envs=worlds, seed=4, num_obstacles=1, min_obstacles=1, max_steps=5)
     env.autoreset = False
     o = env.world.obstacles
     o.present[:, 0], o.flexible[:, 0] = True, False
     o.rotation[:, 0] = torch.eye(3)
     o.half_extents[:, 0] = torch.tensor([0.02, 0.02, 0.05])
-    o.centre[:, 0] = torch.tensor([0.0, 0.0, -5.0])  # out of reach: worlds 1 and 2 time out
-    o.centre[0, 0] = env.world.tool_point[0, 0]  # world 0: a post through the picker's cutter
+    o.centre[:, 0] = torch.tensor([0.0, 0.0, -5.0])
+    return env
+
+
+def held_still(env):
+    """The episodes of ``env`` with both arms still, and what the crashed ones touched."""
     causes = CollisionCauses()
-    results = run_episodes(env, lambda obs: {agent: torch.zeros(3, 4) for agent in env.agents}, on_step=causes)
+    still = {agent: torch.zeros(env.num_envs, 4) for agent in env.agents}
+    return run_episodes(env, lambda obs: still, on_step=causes), causes
+
+
+def test_causes_count_each_crashed_episode_under_what_it_touched():
+    env = post_scenes(3)
+    env.world.obstacles.centre[0, 0] = env.world.tool_point[0, 0]  # world 0: a post through the picker's cutter
+    results, causes = held_still(env)
     assert results.outcomes() == ["collision", "timeout", "timeout"]
     assert causes.counts == {"picker–obstacle": 1}
     assert causes.shares(3) == {"picker–obstacle": 1 / 3}
@@ -27,17 +39,10 @@ def test_causes_count_each_crashed_episode_under_what_it_touched():
 
 
 def test_phases_count_each_touching_arm_once_in_the_phase_it_was_in():
-    env = multipick.make_vec_env("dual", num_envs=2, seed=4, num_obstacles=1, min_obstacles=1, max_steps=5)
-    env.autoreset = False
-    o = env.world.obstacles
-    o.present[:, 0], o.flexible[:, 0] = True, False
-    o.rotation[:, 0] = torch.eye(3)
-    o.half_extents[:, 0] = torch.tensor([0.02, 0.02, 0.05])
-    o.centre[:, 0] = torch.tensor([0.0, 0.0, -5.0])
-    o.centre[1, 0] = env.world.tool_point[1, 1]  # world 1: a post through the collector's gripper
+    env = post_scenes(2)
+    env.world.obstacles.centre[1, 0] = env.world.tool_point[1, 1]  # world 1: a post through the collector's gripper
     env.world.hold_point[1, 0] = env.world.tool_point[1, 1]  # which stands at its first hold point
-    causes = CollisionCauses()
-    results = run_episodes(env, lambda obs: {agent: torch.zeros(2, 4) for agent in env.agents}, on_step=causes)
+    results, causes = held_still(env)
     assert results.outcomes() == ["timeout", "collision"]
     assert causes.counts == {"collector–obstacle": 1}
     assert causes.phases == {"collector hold": 1}
