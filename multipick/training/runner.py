@@ -248,8 +248,9 @@ class MultipickRunner(OnPolicyRunner):
                     tic = time.monotonic()
                     with self._rollout_precision():
                         alg.compute_returns(obs)
-                    if self.advantages_per_role:  # instead of rsl-rl's standardisation over all rows
-                        alg.storage.advantages = standardized_per_agent(alg.storage.advantages, env.num_agents)
+                    if self.advantages_per_role:  # the raw advantages standardised per arm, not over all rows as rsl-rl's
+                        st = alg.storage
+                        st.advantages = standardized_per_agent(st.returns - st.values, env.num_agents)
                     reward_factor = None
                     if self.return_scale is not None:  # this rollout's factor; the next one's from every worker's returns
                         reward_factor = self.return_scale.factor
