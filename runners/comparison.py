@@ -164,8 +164,9 @@ def evaluate_method(
         queries that found none), ``collision_causes`` (the share of episodes ending in each kind
         of contact, see :class:`CollisionCauses`), ``collision_phases`` (the same by the touching
         agent's phase), ``by_obstacles`` (the outcomes grouped by the
-        obstacles in each scene, see :func:`outcomes_by`), ``by_bunches_placed`` (the same grouped by
-        the bunches placed before the episode ended; tasks with a collector) and ``per_episode``
+        obstacles in each scene, see :func:`outcomes_by`), ``by_bunches_placed`` and ``by_bunches_cut``
+        (the same grouped by the bunches placed, and cut, before the episode ended; tasks with a
+        collector) and ``per_episode``
         lists for comparisons on common scenes.
     """
     check_method(method, task, policy)
@@ -213,6 +214,7 @@ def evaluate_method(
     outcomes = results.outcomes()
     if "collector" in agents:
         summary["by_bunches_placed"] = outcomes_by(results.stats[agents[0]]["bunches_placed"].round().long(), outcomes)
+        summary["by_bunches_cut"] = outcomes_by(results.stats[agents[0]]["bunches_cut"].round().long(), outcomes)
     summary.update(
         method=method,
         task=task,
@@ -390,7 +392,23 @@ def outcome_lines(result: dict, indent: str = "  ") -> list[str]:
     if failed:
         groups = "; ".join(f"{placed}: {g['collision']} collided, {g['timeout']} timed out" for placed, g in failed.items())
         lines.append(f"{indent}failed episodes by bunches placed before the end: {groups}")
+    stages = collisions_by_stage(result.get("by_bunches_cut", {}))
+    if any(collided for collided, _ in stages.values()):
+        groups = ", ".join(f"{cut}: {collided / reached:.1%} of {reached}" for cut, (collided, reached) in stages.items())
+        lines.append(f"{indent}collisions by bunches cut so far (of the episodes that cut as many): {groups}")
     return lines
+
+
+def collisions_by_stage(by_cut: dict[int, dict[str, int]]) -> dict[int, tuple[int, int]]:
+    """For each count ``k`` of bunches cut, the episodes that collided with ``k`` cut and those that
+    cut ``k`` or more, from :func:`outcomes_by` over the bunches cut per episode: a later bunch's
+    leg (from a stem among its obstacles, a bunch carried) next to the first one's, each counted
+    over the episodes that got that far."""
+    stages, reached = {}, 0
+    for cut in sorted(by_cut, reverse=True):
+        reached += by_cut[cut]["episodes"]
+        stages[cut] = (by_cut[cut]["collision"], reached)
+    return dict(sorted(stages.items()))
 
 
 def format_comparison(results: list[dict], common: dict) -> str:

@@ -1,11 +1,16 @@
 """``evaluate``'s breakdowns: what each episode that ended in a collision touched, and the outcomes
-grouped by the scene's obstacles and by the bunches placed."""
+grouped by the scene's obstacles and by the bunches placed and cut."""
 
 import torch
 
 import multipick
 from multipick.env.episodes import run_episodes
-from runners.comparison import CollisionCauses, outcome_lines, outcomes_by
+from runners.comparison import (
+    CollisionCauses,
+    collisions_by_stage,
+    outcome_lines,
+    outcomes_by,
+)
 
 
 def post_scenes(worlds: int):
@@ -61,3 +66,12 @@ def test_outcomes_group_by_one_integer_per_episode_and_print_the_failures():
         "  failed episodes by bunches placed before the end: 1: 1 collided, 0 timed out; 2: 0 collided, 1 timed out",
     ]
     assert outcome_lines({}) == []
+
+
+def test_collisions_count_by_the_bunches_cut_over_the_episodes_that_got_that_far():
+    outcomes = ["success", "collision", "collision", "timeout", "success", "collision"]
+    by_cut = outcomes_by(torch.tensor([3, 0, 2, 2, 3, 2]), outcomes)
+    assert collisions_by_stage(by_cut) == {0: (1, 6), 2: (2, 5), 3: (0, 2)}
+    lines = outcome_lines({"by_bunches_cut": by_cut})
+    assert lines == ["  collisions by bunches cut so far (of the episodes that cut as many): 0: 16.7% of 6, 2: 40.0% of 5, 3: 0.0% of 2"]
+    assert outcome_lines({"by_bunches_cut": outcomes_by(torch.tensor([3, 2]), ["success", "timeout"])}) == []  # no collision
