@@ -215,6 +215,8 @@ def config_from_dict(values: dict) -> TrainConfig:
     """A training config from its JSON form."""
     values = dict(values)
     values["hidden_dims"] = tuple(values["hidden_dims"])
+    if values.get("critic_hidden_dims") is not None:
+        values["critic_hidden_dims"] = tuple(values["critic_hidden_dims"])
     return TrainConfig(**values)
 
 

@@ -9,10 +9,23 @@ from multipick.env.observations import ObservationBuilder
 from multipick.env.task import Task
 from multipick.rewards import terms
 from multipick.rewards.motion import motion_terms
+from multipick.world.random import stream_keys, uniform
 from multipick.world.world import World
 
 REWARD_TERMS = ("goal", "obstacle", "time", "collision", "team")
+MID_TASK_DRAW = 1 << 28
+"""First draw of a scene stream's mid-task start choice (see ``VecEnv.start_mid_task``): past the scene's own draws."""
 """Names of the reward breakdown; the terms sum exactly to each agent's reward."""
+
+
+def check_mid_task_starts(task: Task, share: float) -> None:
+    """Raises a one-line ``ValueError`` unless ``task`` can start ``share`` of its episodes mid-task
+    (:meth:`VecEnv.start_mid_task`): a share in [0, 1], and for any but 0 a picker, a collector and
+    two bunches or more, the collector starting empty-handed."""
+    check_range("mid_task_starts", share, 0.0, 1.0)
+    roles = set(task.roles)
+    if share and ({"picker", "collector"} - roles or task.config.scene.num_bunches < 2 or task.start_holding):
+        raise ValueError(f"mid_task_starts={share} needs a picker, a collector and two bunches or more (the dual task)")
 
 
 class VecEnv:
@@ -86,7 +99,9 @@ class VecEnv:
         self.episode_blocked = torch.zeros(B, dtype=torch.int64, device=dev)  # (B,) moves blocked this episode
         self.blocked_move_cost: float | None = None  # what a move that would touch costs when it is blocked (see block_contacts)
         self.blocked_move_margin = 0.0  # gap (m) to the rigid obstacles a move may not close further (see block_contacts)
+        self.mid_task_share = 0.0  # share of the episodes that start right after an earlier cut (see start_mid_task)
         self.task.reset_idx(self.world, torch.arange(B, device=dev))
+        self.episode_start_cuts = self.task.bunches_cut.clone()  # (B,) bunches cut when each episode started
         self.targets = self._task_targets(self.world)  # (B, A, 3) each agent's current target
         self._restart_targets(torch.ones(B, A, dtype=torch.bool, device=dev))
 
@@ -203,6 +218,40 @@ class VecEnv:
         self.blocked_move_cost = None if cost is None else float(cost)
         self.blocked_move_margin = float(margin)
 
+    def start_mid_task(self, share: float) -> None:
+        """From now on ``share`` of the episodes start right after the cut of one of their scene's
+        earlier bunches, drawn evenly: the picker at that stem and the collector at its hold point
+        (their poses at the cut, ``goal_q``), the collector holding the bunch, the bunches before it
+        placed. The rest of the episode, leaving a stem among its obstacles and carrying a bunch
+        away, is then played more often than once per episode (a training start-state curriculum;
+        0, the default: every episode starts in the start pose, as every evaluation does).
+
+        Raises:
+            ValueError: for a share outside [0, 1], or a task without both a picker and a collector
+                or with a single bunch.
+        """
+        check_mid_task_starts(self.task, share)
+        self.mid_task_share = float(share)
+
+    def _start_mid_task(self, env_ids: torch.Tensor) -> torch.Tensor:
+        """Moves a ``mid_task_share`` of the restarted worlds ``env_ids`` ``(m,)`` to just after an earlier
+        cut of their scene; returns those worlds. The choice is a draw of each world's scene stream."""
+        w, task = self.world, self.task
+        keys = stream_keys(w.world_seed[env_ids], w.episode[env_ids] - 1)  # the episode each world just drew
+        u = uniform(keys, MID_TASK_DRAW, 2)  # (m, 2)
+        chosen = u[:, 0] < self.mid_task_share
+        ids = env_ids[chosen]
+        if ids.numel() == 0:
+            return ids
+        N = w.num_bunches
+        cut = 1 + (u[chosen, 1] * (N - 1)).long().clamp(max=N - 2)  # (k,) bunches cut, 1 … N − 1
+        w.start_episodes_at(ids, w.goal_q[ids, cut - 1], torch.ones_like(ids, dtype=torch.bool))  # the last cut's poses
+        task.bunches_cut[ids] = cut
+        task.bunches_placed[ids] = cut - 1
+        task.carried_bunch[ids] = cut - 1
+        task.rest_point[ids] = w.tool_point[ids]
+        return ids
+
     def scale_collisions(self, share: float, restart: bool = False) -> None:
         """A contact in the episodes that start from now on pays ``share`` × ``k_obs``, and a blocked
         move ``share`` × its cost (a training ramp; 1, the default, pays all of it); with
@@ -237,6 +286,9 @@ class VecEnv:
     def _restart_episodes(self, env_ids: torch.Tensor) -> None:
         """Fresh episode bookkeeping for the given worlds, in the scene they hold now."""
         self.task.reset_idx(self.world, env_ids)
+        if self.mid_task_share:
+            self._start_mid_task(env_ids)
+        self.episode_start_cuts[env_ids] = self.task.bunches_cut[env_ids]
         self.steps[env_ids] = 0
         self.last_action[env_ids] = 0.0
         self.episode_terms[env_ids] = 0.0

@@ -40,6 +40,8 @@ class RecordedEpisode:
     """What a move that would touch cost when training blocked such moves (``VecEnv.block_contacts``; None: not blocked)."""
     blocked_move_margin: float
     """Gap (m) to the rigid obstacles inside which training blocked a move that came nearer (``VecEnv.block_contacts``; 0: none)."""
+    mid_task_share: float
+    """Share of the training episodes started right after an earlier cut (``VecEnv.start_mid_task``; 0: none); with the stream it fixes whether this one was."""
     joint_points: np.ndarray
     """``(T + 1, A, n + 1, 3)`` every joint origin and the tool point."""
     link_capsules: np.ndarray
@@ -174,19 +176,20 @@ class EpisodeRecorder:
     # ------------------------------------------------------------------ helpers
     def _start(self, env: VecEnv, world: int, targets) -> dict:
         """The scene of ``world``'s episode that has just taken its first step, and its frame 0."""
-        w, task = env.world, env.task
+        w = env.world
         present = w.obstacles.present[world]
         solid = None if w.solid is None or bool(w.solid[world].all()) else w.solid[world]  # (K,) under a curriculum
         start_points, start_capsules = w.arm_geometry(w.episode_start_q[world : world + 1])
-        N = w.num_bunches
+        N, cut = w.num_bunches, int(env.episode_start_cuts[world])
         frame0 = {
             "joint_points": start_points[0],
             "link_capsules": start_capsules[0],
             "targets": targets[world],
-            "bunches_cut": torch.tensor(1 if task.start_holding else 0),
-            "bunches_placed": torch.tensor(0),
-            "carrying": torch.tensor(bool(task.start_holding)),
-            "carried_bunch": torch.tensor(0),
+            # the task at the episode's start: nothing cut, or (collect, a mid-task start) a bunch just cut and held
+            "bunches_cut": torch.tensor(cut),
+            "bunches_placed": torch.tensor(max(cut - 1, 0)),
+            "carrying": torch.tensor(cut > 0 and w.collector is not None),
+            "carried_bunch": torch.tensor(max(cut - 1, 0)),
         }
         return {
             "world": world,
@@ -199,6 +202,7 @@ class EpisodeRecorder:
             "collision_share": float(env.episode_collision_share[world]),
             "blocked_move_cost": env.blocked_move_cost,
             "blocked_move_margin": env.blocked_move_margin,
+            "mid_task_share": env.mid_task_share,
             "stem_point": w.stem_point[world].cpu().numpy(),
             "hold_point": w.hold_point[world].cpu().numpy(),
             "cell_point": w.cell_point[w.bunch_cell[world]].cpu().numpy() if w.collector is not None else np.zeros((N, 3), np.float32),

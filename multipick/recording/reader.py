@@ -57,6 +57,8 @@ class EpisodeRecord:
     """What a blocked move cost when training blocked moves that would touch (None: not blocked)."""
     blocked_move_margin: float
     """Gap (m) to the rigid obstacles inside which training blocked a move that came nearer (0: none)."""
+    mid_task_share: float
+    """Share of the training episodes started right after an earlier cut (0: none)."""
     first_step: int
     """``step`` value of its frame 0."""
     reward_terms: np.ndarray
@@ -229,6 +231,7 @@ def _episode(path: Path, table, columns: list[str], root: str, number: int, row,
     share = row.get(f"{root}/episode:collision_share")
     blocked = row.get(f"{root}/episode:blocked_move_cost")
     margin = row.get(f"{root}/episode:blocked_move_margin")
+    mid_task = row.get(f"{root}/episode:mid_task_share")
     return EpisodeRecord(
         file=path, root=root, number=number, source=source, world=int(_value(row[f"{root}/episode:world"])),
         world_seed=int(_value(row[f"{root}/episode:world_seed"])),
@@ -239,6 +242,7 @@ def _episode(path: Path, table, columns: list[str], root: str, number: int, row,
         collision_share=1.0 if share is None or _missing(share) else float(_value(share)),
         blocked_move_cost=None if blocked is None or _missing(blocked) else float(_value(blocked)),
         blocked_move_margin=0.0 if margin is None or _missing(margin) else float(_value(margin)),
+        mid_task_share=0.0 if mid_task is None or _missing(mid_task) else float(_value(mid_task)),
         first_step=first, reward_terms=terms, actions=np.stack(actions, axis=1), result=result,
     )  # fmt: skip
 

@@ -52,11 +52,11 @@ def verify_episodes(
         source = episode.source
         compiled = bool(source.get("compiled", False)) if compile is None else compile
         rules = (episode.obstacle_limit, episode.contacts_forgiven, episode.collision_share, episode.blocked_move_cost,
-                 episode.blocked_move_margin)  # a training run's own
+                 episode.blocked_move_margin, episode.mid_task_share)  # a training run's own
         key = (source["task"], json.dumps(source.get("overrides", {}), sort_keys=True), compiled, rules)
         groups.setdefault(key, []).append(episode)
     mismatches = []
-    for (task, overrides, compiled, (obstacle_limit, forgiven, share, blocked, margin)), members in groups.items():
+    for (task, overrides, compiled, (obstacle_limit, forgiven, share, blocked, margin, mid_task)), members in groups.items():
         for start in range(0, len(members), batch):
             chunk = members[start : start + batch]
             env = make_env(task, len(chunk), compiled, **json.loads(overrides))
@@ -65,6 +65,7 @@ def verify_episodes(
             env.forgive_contacts(forgiven)
             env.block_contacts(blocked, margin)
             env.scale_collisions(share)
+            env.start_mid_task(mid_task)  # the stream's draw decides again which episodes started mid-task
             mismatches.extend(_replay(env, chunk, atol))
     return mismatches
 

@@ -119,6 +119,8 @@ class RecordingWriter:
             meta["blocked_move_cost"] = episode.blocked_move_cost
         if episode.blocked_move_margin:
             meta["blocked_move_margin"] = episode.blocked_move_margin
+        if episode.mid_task_share:
+            meta["mid_task_share"] = episode.mid_task_share
         if episode.iteration is not None:
             meta["iteration"] = episode.iteration
             self.stream.set_time(ITERATION, sequence=episode.iteration)

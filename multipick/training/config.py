@@ -18,6 +18,8 @@ VALIDATION_ROWS = 2048
 """Default (scene, agent) rows of the validation at every checkpoint: enough scenes to tell 98.5 % from 99 %."""
 POLICIES = ("shared", "per-role")
 """One policy for every agent (with a role input), or one policy network per role."""
+MODELS = {"shared": "multipick.training.models:MultipickMLPModel", "per-role": "multipick.training.models:PerRoleMLPModel"}
+"""The rsl-rl model class of each kind of network."""
 ACTION_DISTRIBUTIONS = {
     "gaussian": "GaussianDistribution",
     "gaussian-per-state": "multipick.training.distributions:StateGaussianDistribution",
@@ -60,10 +62,14 @@ class TrainConfig:
     """Run the actor's and critic's rollout and update passes through compiled kernels (``torch.compile``); validation, evaluation and export stay eager."""
     policy: str = "shared"
     """'shared': one policy for every agent, a role input telling them apart; 'per-role': one network per role."""
+    critic: str | None = None
+    """The critic's networks: 'shared' (one for every agent, with the role input) or 'per-role' (one per role); None: as ``policy``."""
     steps_per_env: int = 32
     """Steps each world takes per iteration before the update."""
     hidden_dims: tuple[int, ...] = (128, 128)
-    """Hidden layer sizes of the actor and of the critic."""
+    """Hidden layer sizes of the actor (and of the critic, unless ``critic_hidden_dims`` is set)."""
+    critic_hidden_dims: tuple[int, ...] | None = None
+    """Hidden layer sizes of the critic alone; None: ``hidden_dims``."""
     activation: str = "elu"
     """Activation of the hidden layers."""
     action_distribution: str = "gaussian"
@@ -114,6 +120,8 @@ class TrainConfig:
     """Start every world at a random step of its first episode (rsl-rl's ``init_at_random_ep_len``): the first episodes end early at random, so the batch's time-outs spread over the iterations instead of all coming at ``max_steps``."""
     block_contacts: float | None = None
     """Train as behind a safety shield: a move that would touch something is not made (the arms stand still), the arm pays this (≤ 0) instead of ``k_obs`` and the episode goes on; evaluate with ``--planner policy+shield``. None: a contact ends the episode."""
+    mid_task_starts: float = 0.0
+    """Share of the training episodes of ``dual`` that start right after the cut of an earlier bunch (``VecEnv.start_mid_task``): the picker leaving a stem among its obstacles and the collector carrying, where most failures are, played more often (each world's first episode starts in the start pose); 0: every episode from the start pose. 0.5 on ``dual`` (seed 1, 30 minutes): sooner at first, then flat, 74.0 % alone against 82.9 %."""
     block_margin: float = 0.0
     """With ``block_contacts``: a training move that leaves an arm (or its carried bunch) nearer than this (m) to a rigid obstacle, and nearer than it stood, is blocked too, at the same cost (the obstacles grown in training only; validation and evaluation count contacts alone); 0: off."""
     imitate_shield: float = 0.0
@@ -152,6 +160,8 @@ class TrainConfig:
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
         check_choice("policy", self.policy, POLICIES)
+        if self.critic is not None:
+            check_choice("critic", self.critic, POLICIES)
         if self.envs_per_worker is not None:
             check_range("envs_per_worker", self.envs_per_worker, 1)
         check_range("steps_per_env", self.steps_per_env, 1)
@@ -206,6 +216,7 @@ class TrainConfig:
             check_range("curriculum_obstacles", self.curriculum_obstacles, 0)
         check_range("curriculum_success", self.curriculum_success, 0.0, 1.0, open_low=True)
         check_range("lam", self.lam, 0.0, 1.0)
+        check_range("mid_task_starts", self.mid_task_starts, 0.0, 1.0)
         if self.iterations is not None:
             check_range("iterations", self.iterations, 1)
         if self.minutes is not None:
@@ -214,6 +225,8 @@ class TrainConfig:
             raise ValueError("iterations and minutes are both unset; give at least one budget")
         if not self.hidden_dims or min(self.hidden_dims) < 1:
             raise ValueError(f"hidden_dims={self.hidden_dims!r} must be one or more positive layer sizes")
+        if self.critic_hidden_dims is not None and (not self.critic_hidden_dims or min(self.critic_hidden_dims) < 1):
+            raise ValueError(f"critic_hidden_dims={self.critic_hidden_dims!r} must be one or more positive layer sizes, or None")
 
     def validation_scenes(self, num_agents: int) -> int:
         """``validation_episodes``, or the default for a task of ``num_agents`` agents."""
@@ -259,18 +272,20 @@ class TrainConfig:
 
     def rsl_rl(self, device: str = "cpu") -> dict:
         """The ``train_cfg`` dictionary of rsl-rl's ``OnPolicyRunner`` for this run on ``device``."""
-        model = "multipick.training.models:" + ("PerRoleMLPModel" if self.policy == "per-role" else "MultipickMLPModel")
-        common = {"hidden_dims": list(self.hidden_dims), "activation": self.activation, "obs_normalization": True}
+        actor, critic = (MODELS[kind] for kind in (self.policy, self.critic_kind))
+        common = {"activation": self.activation, "obs_normalization": True}
+        critic_dims = self.hidden_dims if self.critic_hidden_dims is None else self.critic_hidden_dims
         return {
             "num_steps_per_env": self.steps_per_env,
             "save_interval": self.save_interval,
             "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
             "actor": {
-                "class_name": model,
+                "class_name": actor,
+                "hidden_dims": list(self.hidden_dims),
                 **common,
                 "distribution_cfg": self.distribution_cfg(),
             },
-            "critic": {"class_name": model, **common},
+            "critic": {"class_name": critic, "hidden_dims": list(critic_dims), **common},
             "algorithm": {
                 "class_name": "PPO",
                 "num_learning_epochs": self.learning_epochs,
@@ -290,6 +305,11 @@ class TrainConfig:
             "check_for_nan": True,
             "logger": "tensorboard",
         }
+
+    @property
+    def critic_kind(self) -> str:
+        """``critic``, or ``policy`` where it is None: 'shared' or 'per-role'."""
+        return self.policy if self.critic is None else self.critic
 
     def distribution_cfg(self) -> dict:
         """The ``distribution_cfg`` of rsl-rl's actor model for ``action_distribution``."""

@@ -11,6 +11,7 @@ import torch
 import torch.distributed as dist
 
 import multipick
+from multipick.env.vec_env import check_mid_task_starts
 from multipick.files import atomic_write_text
 from multipick.training.agent_rows import AgentRowsEnv
 from multipick.training.checkpoint import (
@@ -62,7 +63,9 @@ def run_training(
     if resume is not None and checkpoint is None:
         raise ValueError(f"{run_dir} holds no checkpoint to resume from")
 
-    task_config = make_task(config.task, **config.overrides).config
+    task = make_task(config.task, **config.overrides)
+    task_config = task.config
+    check_mid_task_starts(task, config.mid_task_starts)  # checked before the worlds are built
     config.envs_per_worker = config.worlds_per_worker(len(task_config.agents))
     curriculum = config.obstacle_curriculum(task_config.scene.num_obstacles, task_config.max_steps)  # checked before the worlds are built
     vec = multipick.make_vec_env(
@@ -73,11 +76,12 @@ def run_training(
     vec.replay_failed_scenes(config.replay_failed if replay_schedule is None else replay_schedule.replays)
     vec.forgive_contacts(config.forgive_contacts)
     vec.block_contacts(config.block_contacts, config.block_margin)
+    vec.start_mid_task(config.mid_task_starts)
     env = AgentRowsEnv(vec)
     train_cfg = config.rsl_rl(device)
-    if config.policy == "per-role":
-        start, stop = dict((name, (a, b)) for name, a, b in vec.observer.agent_layout())["role"]
-        for model in ("actor", "critic"):
+    start, stop = dict((name, (a, b)) for name, a, b in vec.observer.agent_layout())["role"]
+    for model, kind in (("actor", config.policy), ("critic", config.critic_kind)):
+        if kind == "per-role":
             train_cfg[model]["role_columns"] = [start, stop]
     run_info = {
         "train_config": config.as_dict(),

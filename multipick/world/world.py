@@ -304,6 +304,14 @@ class World:
         for name, value in zip(self._GEOMETRY, geometry):
             getattr(self, name)[env_ids] = value
 
+    def start_episodes_at(self, env_ids: torch.Tensor, q: torch.Tensor, carrying: torch.Tensor) -> None:
+        """Starts the episodes of the given worlds in configuration ``q`` ``(m, A, n)`` instead of the
+        start pose, the collector holding a bunch where ``carrying`` ``(m,)`` is set (recordings
+        draw frame 0 from it: ``episode_start_q``)."""
+        self.carrying[env_ids] = carrying.to(self.device)
+        self.place_arms(env_ids, q)
+        self.episode_start_q[env_ids] = self.q[env_ids]
+
     def shift_platform(self, env_ids: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
         """Drives the platform of the given worlds by ``offset`` ``(m, 3)`` (m) and puts their arms in the
         episode's start pose; returns which of them still reach every target, ``(m,)``.

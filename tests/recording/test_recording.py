@@ -178,6 +178,33 @@ def test_an_episode_recorded_with_a_blocking_margin_re_simulates_with_it(tmp_pat
     assert verify_episodes(episodes, make_env)
 
 
+def test_an_episode_started_mid_task_is_drawn_from_its_start_and_re_simulates(tmp_path):
+    env = multipick.make_vec_env("dual", num_envs=8, seed=4, max_steps=40)
+    env.start_mid_task(0.5)  # as a training run with mid_task_starts does
+    env.reset()
+    env.autoreset = False
+    mid = env.episode_start_cuts > 0
+    assert 0 < int(mid.sum()) < 8
+    path, recorded = tmp_path / "mid.rrd", []
+    recording = EpisodeFile(path, {"kind": "play", "task": "dual", "overrides": {"max_steps": 40}})
+    recording.watch(env)
+    EpisodeRecorder(env, recorded.append).arm(range(8))
+    start_tools = env.world.tool_point.clone()
+    run_episodes(env, random_actor(env))
+    recording.close()
+    for episode in recorded:  # frame 0: the arms at the cut's poses, that bunch held
+        cut = int(env.episode_start_cuts[episode.world])
+        assert (episode.bunches_cut[0], episode.bunches_placed[0]) == (cut, max(cut - 1, 0))
+        assert bool(episode.carrying[0]) is (cut > 0)
+        assert np.allclose(episode.joint_points[0, :, -1], start_tools[episode.world].numpy(), atol=1e-5)
+    episodes = read_episodes([path])
+    assert [episode.mid_task_share for episode in episodes] == [0.5] * 8
+    assert verify_episodes(episodes, make_env) == []
+    for episode in episodes:  # re-simulated from the start pose, the mid-task ones differ
+        episode.mid_task_share = 0.0
+    assert len(verify_episodes(episodes, make_env)) == int(mid.sum())
+
+
 @pytest.mark.parametrize("limit", [None, 1])
 def test_the_harmless_obstacles_of_a_curriculum_episode_are_drawn_apart(limit):
     env = multipick.make_vec_env("dual", num_envs=4, seed=4, max_steps=20)

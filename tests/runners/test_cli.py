@@ -35,6 +35,8 @@ def test_help_lists_the_commands(capsys):
         (["train", "--task", "pick", "--envs-per-worker", "4", "--train", "curriculum_obstacles=9"],
          "curriculum_obstacles=9 is out of range; allowed: >= 0 and <= 6"),
         (["train", "--train", "replay_failed=-1"], "replay_failed=-1 is out of range"),
+        (["train", "--train", "mid_task_starts=2"], "mid_task_starts=2.0 is out of range"),
+        (["train", "--task", "pick", "--train", "mid_task_starts=0.5"], "mid_task_starts=0.5 needs a picker, a collector"),
         (["train", "--nnodes", "2"], "--nnodes > 1 needs --master-addr"),
         (["train", "--resume", "no-such-run"], "no run 'no-such-run' to resume"),
         (["play", "--random", "--set", "num_obstacle=3"], "unknown task field 'num_obstacle'"),

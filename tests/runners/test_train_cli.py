@@ -142,6 +142,21 @@ def test_a_task_trains_on_its_own_defaults_unless_told_otherwise(tmp_path):
     assert (changed.final_std, changed.entropy_coef, changed.max_std, changed.learning_epochs) == (0.5, 0.001, 1.0, 3)
 
 
+def test_a_resumed_run_reads_back_the_config_it_wrote(tmp_path):
+    import argparse
+
+    from runners.train import add_arguments, build_config, config_from_dict
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    options = ["--log-root", str(tmp_path), "--train", "hidden_dims=(64,32)", "--train", "critic_hidden_dims=(256,128)"]
+    config = build_config(parser.parse_args(options))[0]
+    assert (config.hidden_dims, config.critic_hidden_dims) == ((64, 32), (256, 128))
+    assert config_from_dict(json.loads(json.dumps(config.as_dict()))) == config  # as config.json holds it
+    default = build_config(parser.parse_args(["--log-root", str(tmp_path)]))[0]
+    assert config_from_dict(json.loads(json.dumps(default.as_dict()))) == default
+
+
 def test_a_policy_trained_with_blocked_contacts_is_pointed_to_the_shield(tmp_path, capsys):
     root = tmp_path / "logs"
     argv = ["train", "--task", "pick", "--iterations", "1", "--log-root", str(root), "--run", "blocked", *TINY,

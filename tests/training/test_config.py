@@ -36,3 +36,23 @@ def test_each_action_distribution_reaches_the_actor_and_beta_takes_no_std_bound(
         TrainConfig(action_distribution="beta", max_std=1.0).validate()
     with pytest.raises(ValueError, match="action_distribution"):
         TrainConfig(action_distribution="laplace").validate()
+
+
+def test_the_critic_takes_its_own_layer_sizes_or_the_actors():
+    same = TrainConfig(hidden_dims=(64, 32)).rsl_rl()
+    assert same["actor"]["hidden_dims"] == same["critic"]["hidden_dims"] == [64, 32]
+    wider = TrainConfig(hidden_dims=(64, 32), critic_hidden_dims=(256, 256, 128)).rsl_rl()
+    assert (wider["actor"]["hidden_dims"], wider["critic"]["hidden_dims"]) == ([64, 32], [256, 256, 128])
+    with pytest.raises(ValueError, match=r"critic_hidden_dims=\(\) must be one or more positive layer sizes"):
+        TrainConfig(critic_hidden_dims=()).validate()
+
+
+def test_the_critic_follows_the_policy_unless_told_apart():
+    models = "multipick.training.models:"
+    shared, per_role = models + "MultipickMLPModel", models + "PerRoleMLPModel"
+    for policy, critic, expected in (("shared", None, (shared, shared)), ("per-role", None, (per_role, per_role)),
+                                     ("shared", "per-role", (shared, per_role)), ("per-role", "shared", (per_role, shared))):  # fmt: skip
+        cfg = TrainConfig(policy=policy, critic=critic).rsl_rl()
+        assert (cfg["actor"]["class_name"], cfg["critic"]["class_name"]) == expected
+    with pytest.raises(ValueError, match="critic='central' is not allowed; allowed values: 'shared', 'per-role'"):
+        TrainConfig(critic="central").validate()

@@ -75,6 +75,32 @@ def test_per_role_policy_trains_a_network_per_role(tiny_config):
     assert set(actions) == {"picker", "collector"}
 
 
+def test_a_shared_policy_trains_beside_a_critic_per_role(tiny_config):
+    summary = run_training(tiny_config(task="dual", critic="per-role", iterations=1, validation_episodes=0), quiet=True)
+    payload = read_checkpoint(summary["checkpoint"])
+    assert {key.split(".")[2] for key in payload["critic_state_dict"] if key.startswith("mlp.networks.")} == {"0", "1"}
+    assert not any(key.startswith("mlp.networks.") for key in payload["actor_state_dict"])
+    actions = Policy.load(summary["checkpoint"])(multipick.make_vec_env("dual", num_envs=2, seed=3).observations())
+    assert set(actions) == {"picker", "collector"}
+
+
+def test_a_run_starts_its_training_episodes_mid_task_and_validates_from_the_start(tiny_config, monkeypatch):
+    seen, validations = {}, []
+    run_validation = Validation.run
+
+    def watched_run(self, actor, agents):
+        summary = run_validation(self, actor, agents)
+        validations.append(self._env.mid_task_share)
+        return summary
+
+    monkeypatch.setattr(Validation, "run", watched_run)
+    watch = lambda config, vec, rank, run_dir, first: SettingWatcher(vec, "episode_start_cuts", seen)  # noqa: E731
+    config = tiny_config(task="dual", envs_per_worker=16, mid_task_starts=1.0, iterations=1, overrides={"max_steps": 6})
+    run_training(config, quiet=True, observer_factory=watch)
+    assert bool((seen["train"] > 0).all())  # every training episode after the first (6 steps) started after a cut
+    assert validations == [0.0]  # the validation scenes are played whole
+
+
 def test_a_damaged_checkpoint_is_a_clear_error(tmp_path):
     path = tmp_path / "model_3.pt"
     path.write_bytes(b"not a checkpoint")
