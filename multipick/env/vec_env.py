@@ -13,9 +13,9 @@ from multipick.world.random import stream_keys, uniform
 from multipick.world.world import World
 
 REWARD_TERMS = ("goal", "obstacle", "time", "collision", "team")
+"""Names of the reward breakdown; the terms sum exactly to each agent's reward."""
 MID_TASK_DRAW = 1 << 28
 """First draw of a scene stream's mid-task start choice (see ``VecEnv.start_mid_task``): past the scene's own draws."""
-"""Names of the reward breakdown; the terms sum exactly to each agent's reward."""
 
 
 def check_mid_task_starts(task: Task, share: float) -> None:
