@@ -121,7 +121,7 @@ class TrainConfig:
     block_contacts: float | None = None
     """Train as behind a safety shield: a move that would touch something is not made (the arms stand still), the arm pays this (≤ 0) instead of ``k_obs`` and the episode goes on; evaluate with ``--planner policy+shield``. None: a contact ends the episode."""
     mid_task_starts: float = 0.0
-    """Share of the training episodes of ``dual`` that start right after the cut of an earlier bunch (``VecEnv.start_mid_task``): the picker leaving a stem among its obstacles and the collector carrying, where most failures are, played more often (each world's first episode starts in the start pose); 0: every episode from the start pose. 0.5 on ``dual`` (seed 1, 30 minutes): sooner at first, then flat, 74.0 % alone against 82.9 %."""
+    """Share of the training episodes of ``dual`` that start right after the cut of an earlier bunch (``VecEnv.start_mid_task``): the picker leaving a stem among its obstacles and the collector carrying, where most failures are, played more often (each world's first episode starts in the start pose); 0: every episode from the start pose. 0.5 on ``dual`` (30 minutes): sooner at first (seed 2 without its stall), then flat, 74.0 % and 76.9 % alone on seeds 1 and 2 against 82.9 % and 76.4 %."""
     block_margin: float = 0.0
     """With ``block_contacts``: a training move that leaves an arm (or its carried bunch) nearer than this (m) to a rigid obstacle, and nearer than it stood, is blocked too, at the same cost (the obstacles grown in training only; validation and evaluation count contacts alone); 0: off."""
     imitate_shield: float = 0.0
