@@ -233,24 +233,23 @@ class VecEnv:
         check_mid_task_starts(self.task, share)
         self.mid_task_share = float(share)
 
-    def _start_mid_task(self, env_ids: torch.Tensor) -> torch.Tensor:
+    def _start_mid_task(self, env_ids: torch.Tensor) -> None:
         """Moves a ``mid_task_share`` of the restarted worlds ``env_ids`` ``(m,)`` to just after an earlier
-        cut of their scene; returns those worlds. The choice is a draw of each world's scene stream."""
+        cut of their scene. The choice is a draw of each world's scene stream."""
         w, task = self.world, self.task
         keys = stream_keys(w.world_seed[env_ids], w.episode[env_ids] - 1)  # the episode each world just drew
         u = uniform(keys, MID_TASK_DRAW, 2)  # (m, 2)
         chosen = u[:, 0] < self.mid_task_share
         ids = env_ids[chosen]
         if ids.numel() == 0:
-            return ids
+            return
         N = w.num_bunches
         cut = 1 + (u[chosen, 1] * (N - 1)).long().clamp(max=N - 2)  # (k,) bunches cut, 1 … N − 1
-        w.start_episodes_at(ids, w.goal_q[ids, cut - 1], torch.ones_like(ids, dtype=torch.bool))  # the last cut's poses
+        w.start_episodes_at(ids, w.goal_q[ids, cut - 1], carrying=True)  # the last cut's poses, its bunch held
         task.bunches_cut[ids] = cut
         task.bunches_placed[ids] = cut - 1
         task.carried_bunch[ids] = cut - 1
         task.rest_point[ids] = w.tool_point[ids]
-        return ids
 
     def scale_collisions(self, share: float, restart: bool = False) -> None:
         """A contact in the episodes that start from now on pays ``share`` × ``k_obs``, and a blocked

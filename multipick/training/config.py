@@ -121,7 +121,7 @@ class TrainConfig:
     block_contacts: float | None = None
     """Train as behind a safety shield: a move that would touch something is not made (the arms stand still), the arm pays this (≤ 0) instead of ``k_obs`` and the episode goes on; evaluate with ``--planner policy+shield``. None: a contact ends the episode."""
     mid_task_starts: float = 0.0
-    """Share of the training episodes of ``dual`` that start right after the cut of an earlier bunch (``VecEnv.start_mid_task``): the picker leaving a stem among its obstacles and the collector carrying, where most failures are, played more often (each world's first episode starts in the start pose); 0: every episode from the start pose. 0.5 on ``dual`` (30 minutes): sooner at first (seed 2 without its stall), then flat, 74.0 % and 76.9 % alone on seeds 1 and 2 against 82.9 % and 76.4 %."""
+    """Share of the training episodes of ``dual`` that start right after the cut of an earlier bunch (``VecEnv.start_mid_task``, which checks the share): the picker leaving a stem among its obstacles and the collector carrying, where most failures are, played more often (each world's first episode starts in the start pose); 0: every episode from the start pose. 0.5 on ``dual`` (30 minutes): sooner at first (seed 2 without its stall), then flat, 74.0 % and 76.9 % alone on seeds 1 and 2 against 82.9 % and 76.4 %."""
     block_margin: float = 0.0
     """With ``block_contacts``: a training move that leaves an arm (or its carried bunch) nearer than this (m) to a rigid obstacle, and nearer than it stood, is blocked too, at the same cost (the obstacles grown in training only; validation and evaluation count contacts alone); 0: off."""
     imitate_shield: float = 0.0
@@ -216,17 +216,16 @@ class TrainConfig:
             check_range("curriculum_obstacles", self.curriculum_obstacles, 0)
         check_range("curriculum_success", self.curriculum_success, 0.0, 1.0, open_low=True)
         check_range("lam", self.lam, 0.0, 1.0)
-        check_range("mid_task_starts", self.mid_task_starts, 0.0, 1.0)
         if self.iterations is not None:
             check_range("iterations", self.iterations, 1)
         if self.minutes is not None:
             check_range("minutes", self.minutes, 0.0, open_low=True)
         if self.iterations is None and self.minutes is None:
             raise ValueError("iterations and minutes are both unset; give at least one budget")
-        if not self.hidden_dims or min(self.hidden_dims) < 1:
-            raise ValueError(f"hidden_dims={self.hidden_dims!r} must be one or more positive layer sizes")
-        if self.critic_hidden_dims is not None and (not self.critic_hidden_dims or min(self.critic_hidden_dims) < 1):
-            raise ValueError(f"critic_hidden_dims={self.critic_hidden_dims!r} must be one or more positive layer sizes, or None")
+        for name in ("hidden_dims", "critic_hidden_dims"):
+            dims = getattr(self, name)
+            if (dims is not None or name == "hidden_dims") and (not dims or min(dims) < 1):
+                raise ValueError(f"{name}={dims!r} must be one or more positive layer sizes")
 
     def validation_scenes(self, num_agents: int) -> int:
         """``validation_episodes``, or the default for a task of ``num_agents`` agents."""

@@ -304,11 +304,11 @@ class World:
         for name, value in zip(self._GEOMETRY, geometry):
             getattr(self, name)[env_ids] = value
 
-    def start_episodes_at(self, env_ids: torch.Tensor, q: torch.Tensor, carrying: torch.Tensor) -> None:
+    def start_episodes_at(self, env_ids: torch.Tensor, q: torch.Tensor, carrying: bool) -> None:
         """Starts the episodes of the given worlds in configuration ``q`` ``(m, A, n)`` instead of the
-        start pose, the collector holding a bunch where ``carrying`` ``(m,)`` is set (recordings
-        draw frame 0 from it: ``episode_start_q``)."""
-        self.carrying[env_ids] = carrying.to(self.device)
+        start pose, the collector holding a bunch if ``carrying`` (recordings draw frame 0 from it:
+        ``episode_start_q``)."""
+        self.carrying[env_ids] = carrying
         self.place_arms(env_ids, q)
         self.episode_start_q[env_ids] = self.q[env_ids]
 
