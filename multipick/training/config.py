@@ -9,6 +9,7 @@ import torch
 from multipick.configuration import check_choice, check_range
 from multipick.training.collision_ramp import CollisionRamp
 from multipick.training.curriculum import ObstacleCurriculum
+from multipick.training.kl_decay import KlDecay
 from multipick.training.noise import ActionNoiseBound
 from multipick.training.replay_schedule import ReplaySchedule
 
@@ -100,6 +101,10 @@ class TrainConfig:
     """Value loss weight."""
     desired_kl: float = 0.01
     """Target KL of the adaptive learning-rate schedule."""
+    final_desired_kl: float | None = None
+    """Target KL the adaptive learning rate anneals to, linearly from ``desired_kl`` (``KlDecay``); None keeps ``desired_kl``. 0.001 over 1900 iterations on ``dual`` (seed 1, 30 minutes): slower from iteration 400, then flat, 69.1 % alone against 82.9 %."""
+    kl_decay_iterations: int = 2000
+    """Iterations over which the target KL goes from ``desired_kl`` to ``final_desired_kl``; it stays there after."""
     max_grad_norm: float = 1.0
     """Gradient norm clip."""
     curriculum_obstacles: int | None = None
@@ -197,6 +202,8 @@ class TrainConfig:
         check_range("record_every", self.record_every, 0)
         check_range("record_worlds", self.record_worlds, 1)
         check_range("learning_rate", self.learning_rate, 0.0, open_low=True)
+        check_range("desired_kl", self.desired_kl, 0.0, open_low=True)
+        self.kl_decay()  # with final_desired_kl: checks it and kl_decay_iterations
         check_choice("action_distribution", self.action_distribution, tuple(ACTION_DISTRIBUTIONS))
         if self.action_distribution == "beta" and self.max_std is not None:
             raise ValueError(
@@ -248,6 +255,12 @@ class TrainConfig:
         if not self.replay_failed or not self.replay_failed_from_success:
             return None
         return ReplaySchedule(self.replay_failed, self.replay_failed_from_success)
+
+    def kl_decay(self) -> KlDecay | None:
+        """The annealed target KL of the adaptive learning rate, None without ``final_desired_kl``."""
+        if self.final_desired_kl is None:
+            return None
+        return KlDecay(self.desired_kl, self.final_desired_kl, self.kl_decay_iterations)
 
     def collision_ramp(self) -> CollisionRamp | None:
         """The ramp on the training contacts' ``k_obs``, None without ``collision_ramp_iterations``."""

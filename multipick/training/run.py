@@ -109,6 +109,7 @@ def run_training(
         compile_networks=config.compile_networks, replay_schedule=replay_schedule,
         random_episode_start=config.random_episode_start, average_decay=config.average_decay,
         scale_rewards=config.scale_rewards, advantages_per_role=config.advantages_per_role,
+        kl_decay=config.kl_decay(),
         imitation=None if not config.imitate_shield else ShieldImitation(
             env, config.imitate_shield, config.imitation_candidates, seed=config.seed + workers.rank,
             from_success=config.imitation_from_success,

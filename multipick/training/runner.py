@@ -28,6 +28,7 @@ from multipick.training.checkpoint import (
 )
 from multipick.training.collision_ramp import CollisionRamp
 from multipick.training.curriculum import ObstacleCurriculum
+from multipick.training.kl_decay import KlDecay
 from multipick.training.models import MultipickMLPModel
 from multipick.training.noise import ActionNoiseBound
 from multipick.training.policy_average import PolicyAverage
@@ -65,6 +66,8 @@ class MultipickRunner(OnPolicyRunner):
         curriculum: The obstacle curriculum of the training episodes, or None for full scenes throughout.
         rollout_bfloat16: Run the rollout's policy and value passes under bfloat16 autocast.
         collision_ramp: The share of ``k_obs`` a training contact pays at every iteration, or None for all of it.
+        kl_decay: The target KL of the adaptive learning rate at every iteration, or None for
+            ``desired_kl`` throughout.
         compile_networks: Run the actor's and critic's passes over the rollout's rows and over a
             mini-batch through compiled kernels (``MultipickMLPModel.compile_network``).
         replay_schedule: When the training worlds start to replay the scenes they fail, or None
@@ -88,7 +91,7 @@ class MultipickRunner(OnPolicyRunner):
         collision_ramp: CollisionRamp | None = None, compile_networks: bool = False,
         replay_schedule: ReplaySchedule | None = None, random_episode_start: bool = False,
         imitation: ShieldImitation | None = None, average_decay: float = 0.0, scale_rewards: bool = False,
-        advantages_per_role: bool = False,
+        advantages_per_role: bool = False, kl_decay: KlDecay | None = None,
     ):  # fmt: skip
         self.imitation = imitation
         self.advantages_per_role = advantages_per_role
@@ -98,6 +101,7 @@ class MultipickRunner(OnPolicyRunner):
         self.noise_bound = noise_bound
         self.curriculum = curriculum
         self.collision_ramp = collision_ramp
+        self.kl_decay = kl_decay
         self.replay_schedule = replay_schedule
         self.run_info = run_info
         self.validation = validation
@@ -257,6 +261,8 @@ class MultipickRunner(OnPolicyRunner):
                         self.return_scale.update()
 
                 # Update (gradients averaged over the workers inside rsl-rl's PPO)
+                if self.kl_decay is not None:  # the learning rate adapts to this iteration's target
+                    alg.desired_kl = self.kl_decay.at(self.current_learning_iteration)
                 losses = alg.update()
                 if self.imitation is not None:
                     losses["imitation"] = self.imitation.fit(alg, lambda flag: self.workers.any(flag, self.device))
@@ -297,6 +303,8 @@ class MultipickRunner(OnPolicyRunner):
                     record["mean_move_touching"] = self.imitation.touching_share() if self.imitation.started else math.nan
                     if self.logger.writer is not None:
                         self.logger.writer.add_scalar("Train/mean_move_touching", record["mean_move_touching"], it)
+                if self.kl_decay is not None:
+                    record["desired_kl"] = alg.desired_kl
                 if collision_share is not None:
                     record["collision_share"] = collision_share
                 if reward_factor is not None:

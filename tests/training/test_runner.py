@@ -521,3 +521,14 @@ def test_advantages_per_role_reach_the_update_standardised_for_each_arm(tiny_con
         for arm in range(2):
             rows = advantages[:, arm::2]
             assert abs(rows.mean().item()) < 1e-4 and abs(rows.std().item() - 1.0) < 1e-4
+
+
+def test_the_target_kl_anneals_with_the_iterations_and_a_resumed_run_goes_on_with_it(tiny_config):
+    config = tiny_config(iterations=2, final_desired_kl=0.002, kl_decay_iterations=4, desired_kl=0.01)
+    first = run_training(config, quiet=True)
+    assert [record["desired_kl"] for record in first["history"]] == pytest.approx([0.01, 0.008])
+    config.iterations = 3
+    resumed = run_training(config, resume=first["run_dir"], quiet=True)
+    assert [record["desired_kl"] for record in resumed["history"]] == pytest.approx([0.006, 0.004, 0.002])
+    with pytest.raises(ValueError, match="final_desired_kl=0.02 is out of range"):
+        run_training(tiny_config(final_desired_kl=0.02, run_name="rising"), quiet=True)
