@@ -21,6 +21,8 @@ class RewardConfig:
     """Guidance weight per metre of progress against the best distance so far."""
     k2: float = 10.0
     """Guidance reward for reaching the target."""
+    k_hold: float = 0.0
+    """Weight per metre of a step's own progress toward the target while the tool stays within ``tol`` (``hold_pull``: a waiting arm kept centred); 0: nothing within ``tol`` once ``k2`` is paid (SPEC)."""
     guidance: str = "best"
     """Guidance term: 'best' (SPEC: ``k1`` × the gap to the best distance so far, every step) or 'progress' (``k1`` × the step's own progress: a potential, so a detour pays back)."""
     obstacle_reward: str = "directional"
@@ -60,6 +62,7 @@ class RewardConfig:
         check_range("eps", self.eps, 0.0, open_low=True)
         check_range("obstacle_clip", self.obstacle_clip, 0.0)
         check_range("k_r", self.k_r, 0.0)
+        check_range("k_hold", self.k_hold, 0.0)
         check_range("k_close", self.k_close, 0.0)
         check_range("k_obs", self.k_obs, high=0.0)
         check_range("k_flex", self.k_flex, high=0.0)

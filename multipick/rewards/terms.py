@@ -45,6 +45,24 @@ def guidance(
     return reward, torch.minimum(best_distance, distance), within
 
 
+def hold_pull(distance: torch.Tensor, distance_before: torch.Tensor, tol: float, k_hold: float) -> torch.Tensor:
+    """``k_hold`` times a step's own progress toward the target while the tool stays within ``tol``.
+
+    The guidance pays nothing inside the tolerance once ``k2`` is paid, so an arm that waits there
+    for the other arm is free to wander to its edge and out. This term is a potential inside the
+    tolerance (its terms over a wait sum to ``k_hold`` times the distance gained): it keeps the
+    waiting arm centred without paying for standing still.
+
+    Args:
+        distance: ``D_t``, tool-to-target distance after the step, ``(B, A)``.
+        distance_before: ``D_t−1``, the same before the step, ``(B, A)``.
+        tol: Reach tolerance (m).
+        k_hold: Weight per metre.
+    """
+    inside = (distance <= tol) & (distance_before <= tol)
+    return torch.where(inside, k_hold * (distance_before - distance), 0.0)
+
+
 # ---------------------------------------------------------------------- obstacles
 def obstacle_directional(
     closest_before: torch.Tensor,

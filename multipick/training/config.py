@@ -203,7 +203,7 @@ class TrainConfig:
         check_range("record_worlds", self.record_worlds, 1)
         check_range("learning_rate", self.learning_rate, 0.0, open_low=True)
         check_range("desired_kl", self.desired_kl, 0.0, open_low=True)
-        self.kl_decay()  # with final_desired_kl: checks it and kl_decay_iterations
+        self.kl_decay()  # with final_desired_kl: checks it (in (0, desired_kl]) and kl_decay_iterations
         check_choice("action_distribution", self.action_distribution, tuple(ACTION_DISTRIBUTIONS))
         if self.action_distribution == "beta" and self.max_std is not None:
             raise ValueError(

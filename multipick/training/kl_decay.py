@@ -28,7 +28,6 @@ class KlDecay:
     """Iterations over which the target goes linearly from ``start`` to ``final``; it stays at ``final`` after."""
 
     def __post_init__(self):
-        check_range("desired_kl", self.start, 0.0, open_low=True)
         check_range("final_desired_kl", self.final, 0.0, self.start, open_low=True)
         check_range("kl_decay_iterations", self.iterations, 1)
 

@@ -387,3 +387,22 @@ def test_with_progress_guidance_the_goal_terms_sum_to_the_distance_gained():
     gained = start - (env.targets - env.world.tool_point).norm(dim=-1)[:, 0]
     torch.testing.assert_close(paid, env.config.rewards.k1 * gained, rtol=1e-4, atol=1e-4)
     assert bool((env.best_distance[:, 0] <= start + 1e-6).all())  # D_min is still tracked for the observations
+
+
+def test_with_a_hold_pull_a_wait_within_tolerance_pays_its_progress_toward_the_target():
+    env = multipick.make_vec_env("dual", num_envs=8, seed=3, k_hold=20.0)
+    world, picker = env.world, env.agents.index("picker")
+    q = world.q.clone()
+    q[:, picker] = world.goal_q[:, 0, picker]  # the picker at its first stem, the collector at its start
+    world.place_arms(torch.arange(8), q)
+    still = {agent: torch.zeros(8, env.action_dim) for agent in env.agents}
+    _, _, _, _, infos = env.step(still)
+    assert torch.allclose(infos["picker"]["reward_terms"]["goal"], torch.full((8,), env.config.rewards.k2))  # reached: k2 once
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(3):  # small moves that stay within tolerance: no cut without the collector
+        before = (env.targets - world.tool_point).norm(dim=-1)[:, picker]
+        moves = dict(still, picker=(torch.rand(8, env.action_dim, generator=generator) * 2 - 1) * 0.1)
+        _, _, _, _, infos = env.step(moves)
+        after = (env.targets - world.tool_point).norm(dim=-1)[:, picker]
+        assert bool((after <= env.config.rewards.tol).all())
+        torch.testing.assert_close(infos["picker"]["reward_terms"]["goal"], 20.0 * (before - after), rtol=1e-4, atol=1e-6)

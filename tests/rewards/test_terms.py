@@ -52,6 +52,15 @@ def test_progress_guidance_pays_each_step_its_own_progress_so_a_detour_pays_back
     assert reward.tolist()[0] == pytest.approx([7.0, 0.0]) and within.all()
 
 
+def test_the_hold_pull_pays_a_wait_within_tolerance_its_progress_toward_the_centre():
+    # Within tolerance before and after: k_hold times the step's progress, back or forth
+    pull = terms.hold_pull(_t(0.004, 0.008, 0.012, 0.002), _t(0.008, 0.004, 0.008, 0.03), tol=0.01, k_hold=10.0)
+    assert pull.tolist()[0] == pytest.approx([0.04, -0.04, 0.0, 0.0])  # leaving and arriving are the guidance's
+    # Over a wait that wanders and comes back, the terms sum to nothing: standing still is not paid
+    way = [0.006, 0.009, 0.003, 0.006]
+    assert sum(terms.hold_pull(_t(b), _t(a), 0.01, 10.0).item() for a, b in zip(way, way[1:])) == pytest.approx(0.0, abs=1e-7)
+
+
 # ---------------------------------------------------------------------- obstacles
 def _link_and_box(box_centre, move):
     """One link along x from (0,0,0) to (0.1,0,0), radius 0.02; an axis-aligned box of half-width 0.02."""
