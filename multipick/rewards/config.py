@@ -22,7 +22,7 @@ class RewardConfig:
     k2: float = 10.0
     """Guidance reward for reaching the target."""
     k_hold: float = 0.0
-    """Weight per metre of a step's own progress toward the target while the tool stays within ``tol`` (``hold_pull``: a waiting arm kept centred); 0: nothing within ``tol`` once ``k2`` is paid (SPEC)."""
+    """Weight per metre of a step's own progress toward the target while the tool stays within ``tol`` (``hold_pull``: a waiting arm kept centred); 0: nothing within ``tol`` once ``k2`` is paid (SPEC). 20 on ``dual`` (seed 1, 30 minutes): 78.3 % alone against 82.9 %, as many arms parked just outside ``tol``."""
     guidance: str = "best"
     """Guidance term: 'best' (SPEC: ``k1`` × the gap to the best distance so far, every step) or 'progress' (``k1`` × the step's own progress: a potential, so a detour pays back)."""
     obstacle_reward: str = "directional"
