@@ -57,10 +57,11 @@ def motion_terms(
     """
     distance = (targets - tool_after).norm(dim=-1)
     # Guidance against the best distance so far (the specification's) or the distance before the step
-    reference = best_distance if config.guidance == "best" else (targets - tool_before).norm(dim=-1)
+    distance_before = (targets - tool_before).norm(dim=-1) if config.guidance != "best" or config.k_hold else None
+    reference = best_distance if config.guidance == "best" else distance_before
     goal, _, within = terms.guidance(distance, reference, target_reached, config.tol, config.k1, config.k2)
     if config.k_hold:  # the wait within tolerance pulled to the target's centre
-        goal = goal + terms.hold_pull(distance, (targets - tool_before).norm(dim=-1), config.tol, config.k_hold)
+        goal = goal + terms.hold_pull(distance, distance_before, config.tol, config.k_hold)
     new_best = torch.minimum(best_distance, distance)
     if config.obstacle_reward == "directional":
         point_before, point_after = closest_points(capsules_before, capsules_after, closest_param_before)
