@@ -7,6 +7,7 @@ import importlib
 import os
 import sys
 
+from runners.heap import keep_freed_memory
 from runners.shared_cores import own_processes, running_processes, share_busy_cores
 
 # Each subcommand's module and help line; a module is imported only when its subcommand runs (or
@@ -41,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
         notice = share_busy_cores(running_processes(), own_processes(), os.environ)
         if notice:
             print(notice, file=sys.stderr, flush=True)
+        keep_freed_memory()  # see runners/heap.py: no fresh pages faulted in at every step
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     args = parser.parse_args(argv)
