@@ -434,7 +434,7 @@ class VecEnv:
             if shape != expected:
                 raise ValueError(f"action for {agent!r} has shape {shape}; expected {expected} (worlds, joints)")
         action = torch.stack([torch.as_tensor(actions[agent]) for agent in self.agents], dim=1).to(self.device, torch.float32)
-        if not bool(torch.isfinite(action).all()):
+        if not bool(torch.isfinite(action.abs().amax())):  # one reduction: a NaN or an infinity carries through the maximum
             bad = [agent for a, agent in enumerate(self.agents) if not bool(torch.isfinite(action[:, a]).all())]
             raise ValueError(f"actions for {bad} hold NaN or infinite values; actions must be finite (values outside [-1, 1] are clipped)")
         return action
