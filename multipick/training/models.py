@@ -68,6 +68,9 @@ class MultipickMLPModel(MLPModel):
         compiled = self._compiled_network is not None and x.shape[0] in self._compiled_rows
         mlp_output = self._compiled_network(x) if compiled else self._network(x)
         if self.distribution is not None:
+            # The distribution in float32 under the update's bfloat16 autocast: its log-probabilities
+            # feed the losses, and the Beta's sampler has no bfloat16 kernel
+            mlp_output = mlp_output.float()
             if stochastic_output:
                 self.distribution.update(mlp_output)
                 return self.distribution.sample()

@@ -73,6 +73,18 @@ def test_per_role_model_answers_each_row_with_its_role_network_for_a_two_part_ou
     assert actions.shape == (10, 3) and bool((actions.abs() < 1).all())
 
 
+def test_every_distribution_samples_and_scores_in_float32_under_the_updates_bfloat16_autocast():
+    # What PPO's update does with the actor under mixed precision (the default where bfloat16 is native)
+    for distribution in (DISTRIBUTION, {"class_name": "BetaDistribution"}):
+        obs = observations(8, 0)
+        model = MultipickMLPModel(obs, GROUPS, "actor", 3, hidden_dims=(16,), obs_normalization=True, distribution_cfg=distribution)
+        batch = observations(32, 6)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            actions = model(batch, stochastic_output=True)
+            log_prob = model.get_output_log_prob(actions.detach())
+        assert actions.dtype == log_prob.dtype == torch.float32 and bool(torch.isfinite(log_prob).all())
+
+
 def _outputs_and_gradients(model, batch, bfloat16: bool):
     """The model's output for ``batch`` and the gradient of its summed square, under autocast or not."""
     model.zero_grad()
