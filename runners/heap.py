@@ -1,8 +1,8 @@
 """Keeping freed memory for reuse, so a batched step does not fault in fresh pages every time.
 
-A step of thousands of worlds allocates and frees tensors of a few MiB each. glibc's ``malloc``
-maps blocks that large from the system and unmaps them when they are freed, or trims them off the
-top of its heap, so each step's new tensors arrive as fresh pages that the kernel must fault in and
+A step of thousands of worlds allocates and frees tensors of a few MiB each. By default glibc's
+``malloc`` gives freed blocks that large back to the system (it unmaps them, or trims them off the
+top of its heap), so each step's new tensors arrive as fresh pages that the kernel must fault in and
 zero: about 1,300 page faults a compiled ``dual`` step at 4096 worlds, and 8,000 an eager step at
 2048 (docs/measured.md, *Page faults*). Serving blocks up to 32 MiB from the heap and keeping up
 to 256 MiB of freed heap removes them. The command line calls :func:`keep_freed_memory` first;
