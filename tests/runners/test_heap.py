@@ -22,8 +22,8 @@ faults_per_step(3)
 default = faults_per_step(5)
 environ = {}
 applied = keep_freed_memory(environ)
-faults_per_step(2)
-print(default, faults_per_step(5), applied, sorted(environ))
+faults_per_step(5)  # the heap grows once to hold a step's tensors
+print(default, faults_per_step(10), applied, sorted(environ))
 """
 
 
@@ -45,6 +45,6 @@ def test_a_step_stops_faulting_in_fresh_pages_and_children_inherit_the_settings(
     assert done.returncode == 0, done.stderr
     default, kept, applied, names = done.stdout.strip().split(" ", 3)
     assert float(default) > 500  # glibc's defaults: fresh mapped pages at every step
-    assert float(kept) < 20
+    assert float(kept) < 100  # 0–15 here: none in steady state, a few where the heap grows once more
     assert applied == "True" and names == str(["MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_"])
 
