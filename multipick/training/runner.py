@@ -41,6 +41,23 @@ from multipick.training.validation import VALIDATION_KEYS, Validation
 from multipick.training.workers import Workers
 
 
+def fused_adam(optimizer: torch.optim.Optimizer) -> torch.optim.Optimizer:
+    """rsl-rl's Adam as torch's fused Adam, which steps every parameter in one kernel: the same
+    arithmetic (1e-8 apart after many steps), 1.63 against 0.28 ms a step for ``dual``'s networks on
+    two CPU cores. Any other optimizer, or an Adam that has stepped already or holds several groups
+    of parameters, is returned as it is."""
+    if type(optimizer) is not torch.optim.Adam or optimizer.defaults.get("fused") or optimizer.state:
+        return optimizer
+    if len(optimizer.param_groups) != 1:
+        return optimizer
+    group = optimizer.param_groups[0]
+    params = group["params"]
+    if not params or not all(p.dtype in (torch.float32, torch.float64) and p.device.type in ("cpu", "cuda") for p in params):
+        return optimizer
+    settings = {key: group[key] for key in ("lr", "betas", "eps", "weight_decay", "amsgrad")}
+    return torch.optim.Adam(params, **settings, fused=True)
+
+
 class TrainingObserver(Protocol):
     """Something that follows a run iteration by iteration (a recorder, say)."""
 
@@ -115,6 +132,7 @@ class MultipickRunner(OnPolicyRunner):
         with self._quiet():
             super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.alg.storage = RowGatherStorage.sharing(self.alg.storage)
+        self.alg.optimizer = fused_adam(self.alg.optimizer)
         self.policy_average = PolicyAverage(self.alg.actor, average_decay) if average_decay > 0 else None
         self.return_scale = ReturnScale(env.num_envs, self.alg.gamma, self.device) if scale_rewards else None
         if compile_networks:

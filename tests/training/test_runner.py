@@ -14,6 +14,7 @@ from multipick.training.checkpoint import (
 )
 from multipick.training.return_scale import ReturnScale
 from multipick.training.run import run_training
+from multipick.training.runner import fused_adam
 from multipick.training.validation import Validation
 
 
@@ -532,3 +533,34 @@ def test_the_target_kl_anneals_with_the_iterations_and_a_resumed_run_goes_on_wit
     assert [record["desired_kl"] for record in resumed["history"]] == pytest.approx([0.006, 0.004, 0.002])
     with pytest.raises(ValueError, match="final_desired_kl=0.02 is out of range"):
         run_training(tiny_config(final_desired_kl=0.02, run_name="rising"), quiet=True)
+
+
+def test_the_runner_steps_rsl_rl_s_adam_fused_with_the_same_arithmetic():
+    torch.manual_seed(0)
+    plain = [torch.nn.Parameter(torch.randn(*shape)) for shape in ((16, 9), (16,), (4, 16))]
+    fused = [torch.nn.Parameter(p.detach().clone()) for p in plain]
+    reference = torch.optim.Adam(plain, lr=1e-3)  # as rsl-rl's PPO builds it
+    optimizer = fused_adam(torch.optim.Adam(fused, lr=1e-3))
+    assert optimizer.defaults["fused"] and optimizer.param_groups[0]["lr"] == 1e-3
+    for _ in range(20):
+        grads = [torch.randn_like(p) for p in plain]
+        for params, opt in ((plain, reference), (fused, optimizer)):
+            for p, g in zip(params, grads):
+                p.grad = g.clone()
+            opt.step()
+    for a, b in zip(plain, fused):
+        assert torch.allclose(a, b, atol=1e-6)
+    # what it does not know how to rebuild stays as it is: another optimizer, an Adam that has stepped
+    sgd = torch.optim.SGD(plain, lr=0.1)
+    assert fused_adam(sgd) is sgd and fused_adam(reference) is reference
+
+
+def test_a_run_checkpoints_its_fused_adam_and_a_resumed_run_steps_on_from_it(tiny_config):
+    config = tiny_config()
+    first = run_training(config, quiet=True)
+    saved = read_checkpoint(first["checkpoint"])["optimizer_state_dict"]
+    assert saved["param_groups"][0]["fused"] and saved["state"]
+    resumed = run_training(tiny_config(iterations=1), resume=first["run_dir"], quiet=True)
+    after = read_checkpoint(resumed["checkpoint"])["optimizer_state_dict"]
+    assert after["param_groups"][0]["fused"]
+    assert all(after["state"][k]["step"] > saved["state"][k]["step"] for k in saved["state"])
