@@ -41,21 +41,14 @@ from multipick.training.validation import VALIDATION_KEYS, Validation
 from multipick.training.workers import Workers
 
 
-def fused_adam(optimizer: torch.optim.Optimizer) -> torch.optim.Optimizer:
-    """rsl-rl's Adam as torch's fused Adam, which steps every parameter in one kernel: the same
-    arithmetic (1e-8 apart after many steps), 1.63 against 0.28 ms a step for ``dual``'s networks on
-    two CPU cores. Any other optimizer, or an Adam that has stepped already or holds several groups
-    of parameters, is returned as it is."""
-    if type(optimizer) is not torch.optim.Adam or optimizer.defaults.get("fused") or optimizer.state:
-        return optimizer
-    if len(optimizer.param_groups) != 1:
-        return optimizer
-    group = optimizer.param_groups[0]
-    params = group["params"]
-    if not params or not all(p.dtype in (torch.float32, torch.float64) and p.device.type in ("cpu", "cuda") for p in params):
-        return optimizer
-    settings = {key: group[key] for key in ("lr", "betas", "eps", "weight_decay", "amsgrad")}
-    return torch.optim.Adam(params, **settings, fused=True)
+def fuse_adam(optimizer: torch.optim.Optimizer) -> None:
+    """Has rsl-rl's Adam step every parameter in one fused kernel (torch's ``fused`` Adam): the same
+    arithmetic, 0.28 against 1.63 ms a step for ``dual``'s networks on two CPU cores. Any other
+    optimizer is left as it is."""
+    if type(optimizer) is torch.optim.Adam:
+        optimizer.defaults["fused"] = True
+        for group in optimizer.param_groups:
+            group["fused"] = True
 
 
 class TrainingObserver(Protocol):
@@ -132,7 +125,7 @@ class MultipickRunner(OnPolicyRunner):
         with self._quiet():
             super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.alg.storage = RowGatherStorage.sharing(self.alg.storage)
-        self.alg.optimizer = fused_adam(self.alg.optimizer)
+        fuse_adam(self.alg.optimizer)
         self.policy_average = PolicyAverage(self.alg.actor, average_decay) if average_decay > 0 else None
         self.return_scale = ReturnScale(env.num_envs, self.alg.gamma, self.device) if scale_rewards else None
         if compile_networks:
@@ -184,6 +177,9 @@ class MultipickRunner(OnPolicyRunner):
     def load_checkpoint(self, path: str | Path) -> int:
         """Restores networks, optimiser and iteration count; returns the iterations done."""
         payload = read_checkpoint(path, map_location=self.device)
+        fused = self.alg.optimizer.defaults.get("fused")
+        for group in payload["optimizer_state_dict"]["param_groups"]:  # loading takes the saved settings
+            group["fused"] = fused
         self.alg.load(payload, None, strict=True)
         self.current_learning_iteration = int(payload["iter"])
         if self.curriculum is not None and "curriculum" in payload["infos"]:

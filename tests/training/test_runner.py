@@ -14,7 +14,7 @@ from multipick.training.checkpoint import (
 )
 from multipick.training.return_scale import ReturnScale
 from multipick.training.run import run_training
-from multipick.training.runner import fused_adam
+from multipick.training.runner import fuse_adam
 from multipick.training.validation import Validation
 
 
@@ -540,8 +540,9 @@ def test_the_runner_steps_rsl_rl_s_adam_fused_with_the_same_arithmetic():
     plain = [torch.nn.Parameter(torch.randn(*shape)) for shape in ((16, 9), (16,), (4, 16))]
     fused = [torch.nn.Parameter(p.detach().clone()) for p in plain]
     reference = torch.optim.Adam(plain, lr=1e-3)  # as rsl-rl's PPO builds it
-    optimizer = fused_adam(torch.optim.Adam(fused, lr=1e-3))
-    assert optimizer.defaults["fused"] and optimizer.param_groups[0]["lr"] == 1e-3
+    optimizer = torch.optim.Adam(fused, lr=1e-3)
+    fuse_adam(optimizer)
+    assert optimizer.defaults["fused"] and optimizer.param_groups[0]["fused"] and optimizer.param_groups[0]["lr"] == 1e-3
     for _ in range(20):
         grads = [torch.randn_like(p) for p in plain]
         for params, opt in ((plain, reference), (fused, optimizer)):
@@ -550,9 +551,10 @@ def test_the_runner_steps_rsl_rl_s_adam_fused_with_the_same_arithmetic():
             opt.step()
     for a, b in zip(plain, fused):
         assert torch.allclose(a, b, atol=1e-6)
-    # what it does not know how to rebuild stays as it is: another optimizer, an Adam that has stepped
+    # another optimizer stays as it is
     sgd = torch.optim.SGD(plain, lr=0.1)
-    assert fused_adam(sgd) is sgd and fused_adam(reference) is reference
+    fuse_adam(sgd)
+    assert not sgd.param_groups[0]["fused"]
 
 
 def test_a_run_checkpoints_its_fused_adam_and_a_resumed_run_steps_on_from_it(tiny_config):
@@ -564,3 +566,13 @@ def test_a_run_checkpoints_its_fused_adam_and_a_resumed_run_steps_on_from_it(tin
     after = read_checkpoint(resumed["checkpoint"])["optimizer_state_dict"]
     assert after["param_groups"][0]["fused"]
     assert all(after["state"][k]["step"] > saved["state"][k]["step"] for k in saved["state"])
+
+
+def test_a_run_resumed_from_a_checkpoint_of_the_unfused_adam_steps_fused(tiny_config):
+    first = run_training(tiny_config(), quiet=True)
+    payload = read_checkpoint(first["checkpoint"])
+    for group in payload["optimizer_state_dict"]["param_groups"]:
+        group["fused"] = None  # as checkpoints were written before the runner fused Adam
+    torch.save(payload, first["checkpoint"])
+    resumed = run_training(tiny_config(iterations=1), resume=first["run_dir"], quiet=True)
+    assert read_checkpoint(resumed["checkpoint"])["optimizer_state_dict"]["param_groups"][0]["fused"]
