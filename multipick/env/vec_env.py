@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from multipick.compiling import compiled
 from multipick.configuration import check_range
 from multipick.env.observations import ObservationBuilder
 from multipick.env.task import Task
@@ -74,12 +75,13 @@ class VecEnv:
             self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps,
             link_offsets=config.link_offsets, near_gaps=config.near_gaps, bunch_gaps=config.bunch_gaps,
         )
-        self._motion_terms = torch.compile(motion_terms, dynamic=False) if compile else motion_terms
+        fused = (lambda f: compiled(f, self.device)) if compile else (lambda f: f)
+        self._motion_terms = fused(motion_terms)
         # The observations and the critic's state, each with the task's phases and progress: one kernel each
-        self._observe = torch.compile(self._observe_now, dynamic=False) if compile else self._observe_now
-        self._critic_state = torch.compile(self._critic_state_now, dynamic=False) if compile else self._critic_state_now
+        self._observe = fused(self._observe_now)
+        self._critic_state = fused(self._critic_state_now)
         # The task's targets are a small pure function of the state: one kernel
-        self._task_targets = torch.compile(task.targets, dynamic=False) if compile else task.targets
+        self._task_targets = fused(task.targets)
         B, A, n = num_envs, len(self.agents), self.world.n_joints
         dev = self.device
         self.steps = torch.zeros(B, dtype=torch.int64, device=dev)

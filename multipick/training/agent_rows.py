@@ -6,6 +6,7 @@ import torch
 from rsl_rl.env import VecEnv as RslVecEnv
 from tensordict import TensorDict
 
+from multipick.compiling import compiled
 from multipick.env.vec_env import REWARD_TERMS, VecEnv
 
 EPISODE_COUNTS = ("episodes", "successes", "collisions", "steps", "bunches_placed", "blocked_moves")
@@ -45,7 +46,7 @@ class AgentRowsEnv(RslVecEnv):
         self.cfg = env.config
         self.episode_totals = EpisodeTotals(self.agents, self.device)
         # The rows of both groups written in one kernel (with the critic's state) when the worlds are compiled
-        self._rows = torch.compile(self._observation_rows, dynamic=False) if env.compiled else self._observation_rows
+        self._rows = compiled(self._observation_rows, env.device) if env.compiled else self._observation_rows
         self._observations = self._collect_observations(env.observations())
 
     # ------------------------------------------------------------------ rsl-rl interface

@@ -11,6 +11,7 @@ from rsl_rl.modules import MLP
 from tensordict import TensorDict
 from torch import nn
 
+from multipick.compiling import compiled
 from multipick.training.normalization import FusedNormalization
 
 
@@ -49,9 +50,9 @@ class MultipickMLPModel(MLPModel):
 
     # ------------------------------------------------------------------ compiled path
     def compile_network(self, rows: tuple[int, ...]) -> None:
-        """Runs batches of exactly ``rows`` rows through a compiled kernel (``torch.compile``, one
+        """Runs batches of exactly ``rows`` rows through a compiled kernel (:func:`compiled`, one
         shape each, compiled on first use); any other batch, such as validation's, stays eager."""
-        self._compiled_network = torch.compile(self._network, dynamic=False)
+        self._compiled_network = compiled(self._network, next(self.parameters()).device)
         self._compiled_rows = frozenset(int(r) for r in rows)
         if self.obs_normalization:  # the rollout's statistics in one pass too
             self.obs_normalizer.compile_moments()

@@ -6,6 +6,8 @@ import torch
 import torch.distributed as dist
 from rsl_rl.modules import EmpiricalNormalization
 
+from multipick.compiling import compiled
+
 
 class FusedNormalization(EmpiricalNormalization):
     """rsl-rl's ``EmpiricalNormalization`` that normalises with one temporary instead of two and learns
@@ -26,8 +28,8 @@ class FusedNormalization(EmpiricalNormalization):
         self._moments = batch_moments
 
     def compile_moments(self) -> None:
-        """Learns the statistics through one compiled kernel (``torch.compile``, per batch shape)."""
-        self._moments = torch.compile(batch_moments, dynamic=False)
+        """Learns the statistics through one compiled kernel (:func:`compiled`, per batch shape)."""
+        self._moments = compiled(batch_moments, self._mean.device)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``(x - mean) / (std + eps)`` for a batch ``(N, D)``."""

@@ -6,6 +6,7 @@ import math
 
 import torch
 
+from multipick.compiling import compiled
 from multipick.configuration import check_range
 from multipick.geometry.distance import (
     capsule_capsule_distance,
@@ -131,14 +132,14 @@ class World:
 
         # Compiled as separate kernels: fused into one, the distance kernel recomputes the kinematics
         # for every capsule–box pair and each part slows the others (measured on CPU, 4096 worlds)
-        compiled = (lambda f: torch.compile(f, dynamic=False)) if compile else (lambda f: f)
+        fused = (lambda f: compiled(f, dev)) if compile else (lambda f: f)
         self._kernels = tuple(
-            compiled(f) for f in (self._kinematics, self._capsule_obstacle_distance, self._arm_contacts, self._bunch_contacts)
+            fused(f) for f in (self._kinematics, self._capsule_obstacle_distance, self._arm_contacts, self._bunch_contacts)
         )
         # Scene draws run on fixed-size chunks of worlds, so a compiled draw never meets a new shape
         self.draw_chunk = min(num_worlds, DRAW_CHUNK)
-        self._bunch_round = torch.compile(bunch_round, dynamic=False) if compile else bunch_round
-        self._draw_obstacles = torch.compile(self._obstacles_for, dynamic=False) if compile else self._obstacles_for
+        self._bunch_round = fused(bunch_round)
+        self._draw_obstacles = fused(self._obstacles_for)
 
         # Streams
         self.world_seed = world_seeds(seed, B, dev)  # (B,)
