@@ -17,13 +17,16 @@ from collections.abc import Callable
 import torch
 
 
-def compiled(function: Callable, device: torch.device | str) -> Callable:
+def compiled(function: Callable, device: torch.device | str, enabled: bool = True) -> Callable:
     """``function`` compiled by ``torch.compile`` for fixed shapes (``dynamic=False``: a new shape
     compiles again), with inductor's C++ wrapper when ``device`` is the CPU.
 
     Args:
         function: What to compile: a function, a bound method or a module.
         device: The device of the tensors it runs on.
+        enabled: False: ``function`` itself, eager (an environment built with ``compile=False``).
     """
+    if not enabled:
+        return function
     options = {"cpp_wrapper": True} if torch.device(device).type == "cpu" else None
     return torch.compile(function, dynamic=False, options=options)

@@ -28,3 +28,5 @@ def test_the_cpp_wrapper_is_asked_for_on_the_cpu_only(monkeypatch):
     compiled(_ramp, "cpu")
     compiled(_ramp, torch.device("cuda"))
     assert asked == [{"dynamic": False, "options": {"cpp_wrapper": True}}, {"dynamic": False, "options": None}]
+    assert compiled(_ramp, "cpu", enabled=False) is _ramp  # eager: the function itself, nothing compiled
+    assert len(asked) == 2

@@ -75,13 +75,12 @@ class VecEnv:
             self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps,
             link_offsets=config.link_offsets, near_gaps=config.near_gaps, bunch_gaps=config.bunch_gaps,
         )
-        fused = (lambda f: compiled(f, self.device)) if compile else (lambda f: f)
-        self._motion_terms = fused(motion_terms)
+        self._motion_terms = compiled(motion_terms, self.device, compile)
         # The observations and the critic's state, each with the task's phases and progress: one kernel each
-        self._observe = fused(self._observe_now)
-        self._critic_state = fused(self._critic_state_now)
+        self._observe = compiled(self._observe_now, self.device, compile)
+        self._critic_state = compiled(self._critic_state_now, self.device, compile)
         # The task's targets are a small pure function of the state: one kernel
-        self._task_targets = fused(task.targets)
+        self._task_targets = compiled(task.targets, self.device, compile)
         B, A, n = num_envs, len(self.agents), self.world.n_joints
         dev = self.device
         self.steps = torch.zeros(B, dtype=torch.int64, device=dev)

@@ -46,7 +46,7 @@ class AgentRowsEnv(RslVecEnv):
         self.cfg = env.config
         self.episode_totals = EpisodeTotals(self.agents, self.device)
         # The rows of both groups written in one kernel (with the critic's state) when the worlds are compiled
-        self._rows = compiled(self._observation_rows, env.device) if env.compiled else self._observation_rows
+        self._rows = compiled(self._observation_rows, env.device, env.compiled)
         self._observations = self._collect_observations(env.observations())
 
     # ------------------------------------------------------------------ rsl-rl interface

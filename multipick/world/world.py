@@ -132,14 +132,14 @@ class World:
 
         # Compiled as separate kernels: fused into one, the distance kernel recomputes the kinematics
         # for every capsule–box pair and each part slows the others (measured on CPU, 4096 worlds)
-        fused = (lambda f: compiled(f, dev)) if compile else (lambda f: f)
         self._kernels = tuple(
-            fused(f) for f in (self._kinematics, self._capsule_obstacle_distance, self._arm_contacts, self._bunch_contacts)
+            compiled(f, dev, compile)
+            for f in (self._kinematics, self._capsule_obstacle_distance, self._arm_contacts, self._bunch_contacts)
         )
         # Scene draws run on fixed-size chunks of worlds, so a compiled draw never meets a new shape
         self.draw_chunk = min(num_worlds, DRAW_CHUNK)
-        self._bunch_round = fused(bunch_round)
-        self._draw_obstacles = fused(self._obstacles_for)
+        self._bunch_round = compiled(bunch_round, dev, compile)
+        self._draw_obstacles = compiled(self._obstacles_for, dev, compile)
 
         # Streams
         self.world_seed = world_seeds(seed, B, dev)  # (B,)
