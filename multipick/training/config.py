@@ -299,7 +299,7 @@ class TrainConfig:
             },
             "critic": {"class_name": critic, "hidden_dims": list(critic_dims), **common},
             "algorithm": {
-                "class_name": "PPO",
+                "class_name": "multipick.training.ppo:MultipickPPO",
                 "num_learning_epochs": self.learning_epochs,
                 "num_mini_batches": self.mini_batches,
                 "clip_param": self.clip_param,

@@ -65,18 +65,25 @@ class MultipickMLPModel(MLPModel):
         """rsl-rl's ``MLPModel.forward``, through the compiled kernel where it applies."""
         if masks is not None:
             return super().forward(obs, masks, hidden_state, stochastic_output)
-        x = self.model_input(obs)
-        compiled = self._compiled_network is not None and x.shape[0] in self._compiled_rows
-        mlp_output = self._compiled_network(x) if compiled else self._network(x)
+        mlp_output = self.network_output(obs)
         if self.distribution is not None:
-            # The distribution in float32 under the update's bfloat16 autocast: its log-probabilities
-            # feed the losses, and the Beta's sampler has no bfloat16 kernel
-            mlp_output = mlp_output.float()
             if stochastic_output:
                 self.distribution.update(mlp_output)
                 return self.distribution.sample()
             return self.distribution.deterministic_output(mlp_output)
         return mlp_output
+
+    def network_output(self, obs: TensorDict) -> torch.Tensor:
+        """The network's output for a feed-forward batch, through the compiled kernel where it applies.
+
+        The output of an actor (a model with a distribution) is float32 even under the update's
+        bfloat16 autocast: its log-probabilities feed the losses, and the Beta's sampler has no
+        bfloat16 kernel.
+        """
+        x = self.model_input(obs)
+        compiled = self._compiled_network is not None and x.shape[0] in self._compiled_rows
+        mlp_output = self._compiled_network(x) if compiled else self._network(x)
+        return mlp_output.float() if self.distribution is not None else mlp_output
 
     def update_normalization(self, obs: TensorDict) -> None:
         """Learns the normaliser's statistics from a rollout's observations."""

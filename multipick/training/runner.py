@@ -32,6 +32,7 @@ from multipick.training.kl_decay import KlDecay
 from multipick.training.models import MultipickMLPModel
 from multipick.training.noise import ActionNoiseBound
 from multipick.training.policy_average import PolicyAverage
+from multipick.training.ppo import MultipickPPO
 from multipick.training.progress import Progress, StopRequest, iteration_stats
 from multipick.training.replay_schedule import ReplaySchedule
 from multipick.training.return_scale import ReturnScale
@@ -132,12 +133,15 @@ class MultipickRunner(OnPolicyRunner):
             self._compile_networks()
 
     def _compile_networks(self) -> None:
-        """Compiles the actor's and the critic's passes for the rollout's rows and the update's mini-batches."""
+        """Compiles the actor's and the critic's passes for the rollout's rows and the update's
+        mini-batches, and the update's losses."""
         rows = self.env.num_envs
         mini_batch = rows * self.cfg["num_steps_per_env"] // self.alg.num_mini_batches
         for model in (self.alg.actor, self.alg.critic):
             if isinstance(model, MultipickMLPModel):
                 model.compile_network((rows, mini_batch))
+        if isinstance(self.alg, MultipickPPO):
+            self.alg.compile_losses()
 
     # ------------------------------------------------------------------ distributed set-up
     def _configure_multi_gpu(self) -> None:

@@ -506,7 +506,7 @@ def test_a_run_scales_the_rewards_it_learns_from_and_resumes_its_factor(tiny_con
 
 
 def test_advantages_per_role_reach_the_update_standardised_for_each_arm(tiny_config, monkeypatch):
-    from rsl_rl.algorithms import PPO
+    from multipick.training.ppo import MultipickPPO as PPO  # the class a run uses
 
     seen = []
     update = PPO.update
