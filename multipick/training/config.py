@@ -60,7 +60,7 @@ class TrainConfig:
     compile_env: bool = True
     """Fuse the world's step with ``torch.compile``."""
     compile_networks: bool = True
-    """Run the actor's and critic's rollout and update passes through compiled kernels (``torch.compile``); validation, evaluation and export stay eager."""
+    """Run the actor's and critic's rollout and update passes, and the update's losses, through compiled kernels (``torch.compile``); validation, evaluation and export stay eager."""
     policy: str = "shared"
     """'shared': one policy for every agent, a role input telling them apart; 'per-role': one network per role."""
     critic: str | None = None
