@@ -10,6 +10,7 @@ import os
 import platform
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -293,22 +294,22 @@ def measure_training(task: str, record_every: int, iterations: int, compile: boo
 def measure_batched(
     task: str, worlds: int, obstacles: int, seconds: float, device: str, compile: bool, threads: int | None = None
 ) -> dict:
-    """Random-action steps of ``worlds`` batched worlds (finished worlds reset in place, as in training)."""
+    """Random-action steps of ``worlds`` batched worlds (finished worlds reset in place, as in training).
+
+    Every step draws fresh uniform actions on the device, inside the timed loop, as the PettingZoo
+    loop of :func:`measure_single` draws its own: the same work for both.
+    """
     if threads is not None:
         torch.set_num_threads(threads)
     env = multipick.make_vec_env(task, num_envs=worlds, device=device, seed=0, compile=compile, **obstacle_fields(obstacles))
-    generator = torch.Generator(device="cpu").manual_seed(0)
-    pool = [
-        {agent: (torch.rand(worlds, env.action_dim, generator=generator) * 2 - 1).to(device) for agent in env.agents}
-        for _ in range(16)
-    ]
+    random_actions = random_action_source(env)
     env.reset()
     env.world.draw_next_scenes()  # as training's first reset does: the timed resets then draw ahead in full batches
-    for i in range(30):  # warm-up: compiles the step and the reset for the shapes they meet
-        env.step(pool[i % len(pool)])
+    for _ in range(30):  # warm-up: compiles the step and the reset for the shapes they meet
+        env.step(random_actions())
     steps, start = 0, time.perf_counter()
     while True:
-        env.step(pool[steps % len(pool)])
+        env.step(random_actions())
         steps += 1
         elapsed = time.perf_counter() - start
         if elapsed >= seconds and steps >= 3:
@@ -322,6 +323,18 @@ def measure_batched(
         "agent_steps_per_s": rate * len(env.agents),
         "peak_mib": peak_memory_mib(env.device),
     }
+
+
+def random_action_source(env, seed: int = 0) -> Callable[[], dict[str, torch.Tensor]]:
+    """A function that draws fresh uniform actions in [-1, 1], ``(B, n_joints)`` per agent of the
+    batched ``env``, on its device, from a generator seeded ``seed``."""
+    generator = torch.Generator(device=env.device).manual_seed(seed)
+
+    def random_actions() -> dict[str, torch.Tensor]:
+        shape = (env.num_envs, env.action_dim)
+        return {agent: torch.rand(shape, generator=generator, device=env.device) * 2 - 1 for agent in env.agents}
+
+    return random_actions
 
 
 def obstacle_fields(slots: int) -> dict:

@@ -16,7 +16,7 @@ from collections import defaultdict
 import torch
 
 import multipick
-from runners.bench import obstacle_fields
+from runners.bench import obstacle_fields, random_action_source
 
 STAGES = (
     "kinematics", "obstacle distances", "arm contacts", "bunch contacts", "rewards", "task", "observations", "resets",
@@ -58,13 +58,7 @@ def measure_stages(
     env._reset_idx = timed("resets", env._reset_idx)
 
     world.draw_next_scenes()  # as training's first reset does: the timed resets then draw ahead in full batches
-    generator = torch.Generator(device=env.device).manual_seed(0)
-
-    def random_actions():
-        return {
-            agent: torch.rand(worlds, env.action_dim, generator=generator, device=env.device) * 2 - 1
-            for agent in env.agents
-        }
+    random_actions = random_action_source(env)
 
     for _ in range(WARMUP_STEPS):
         env.step(random_actions())

@@ -45,6 +45,8 @@ class RewardConfig:
     """Flexible-contact reward per metre of penetration (negative), flexible mode only."""
     k_t: float = -0.001
     """Time weight: every step pays k_t / D_s0 (negative)."""
+    time_floor: float = 0.001
+    """Smallest ``D_s0`` in ``k_t / D_s0`` (m): a target handed within it of the tool (``dual``'s parked picker) pays ``k_t / time_floor`` a step."""
     k_cut: float = 5.0
     """Team reward when a bunch is cut while held (dual task)."""
     k_place: float = 5.0
@@ -67,3 +69,4 @@ class RewardConfig:
         check_range("k_obs", self.k_obs, high=0.0)
         check_range("k_flex", self.k_flex, high=0.0)
         check_range("k_t", self.k_t, high=0.0)
+        check_range("time_floor", self.time_floor, 0.0, open_low=True)

@@ -85,7 +85,7 @@ def motion_terms(
         )
     else:
         obstacle = terms.obstacle_apf(obstacle_gap_after, config.k_r, config.rho, config.eps, config.obstacle_clip, solid)
-    time = terms.time_penalty(start_distance, config.k_t)
+    time = terms.time_penalty(start_distance, config.k_t, config.time_floor)
     return goal, obstacle, time, new_best, within
 
 

@@ -192,10 +192,11 @@ def collision(
 
 
 # ---------------------------------------------------------------------- time
-def time_penalty(start_distance: torch.Tensor, k_t: float) -> torch.Tensor:
+def time_penalty(start_distance: torch.Tensor, k_t: float, floor: float = 1e-3) -> torch.Tensor:
     """``k_t / D_s0`` every step: a far target is not punished more per step than a near one.
 
     Args:
         start_distance: ``D_s0``, the distance when the current target was assigned, ``(B, A)``.
+        floor: Smallest ``D_s0`` divided by (m), so that a target handed at the tool costs a bounded amount.
     """
-    return k_t / start_distance.clamp_min(1e-3)
+    return k_t / start_distance.clamp_min(floor)

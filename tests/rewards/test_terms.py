@@ -144,6 +144,11 @@ def test_time_penalty_scales_with_the_start_distance():
     assert terms.time_penalty(_t(0.2, 0.4), k_t=-0.001).tolist()[0] == pytest.approx([-0.005, -0.0025])
 
 
+def test_time_penalty_divides_by_at_least_its_floor():
+    assert terms.time_penalty(_t(0.0, 0.0005), k_t=-0.001).tolist()[0] == pytest.approx([-1.0, -1.0])  # 1 mm
+    assert terms.time_penalty(_t(0.0, 0.2), k_t=-0.01, floor=0.05).tolist()[0] == pytest.approx([-0.2, -0.05])
+
+
 def test_an_obstacle_that_is_not_solid_repels_under_neither_term():
     geometry = _link_and_box([0.05, 0.0, 0.1], [0.0, 0.0, 0.002])
     assert terms.obstacle_directional(**geometry, k_r=0.01, rho=0.1, eps=0.005, clip=10.0, solid=torch.tensor([[True]])) < 0
