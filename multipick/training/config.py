@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import torch
 
@@ -49,12 +49,16 @@ class TrainConfig:
     """Task config fields set by name, as ``make_env`` takes them."""
     envs_per_worker: int | None = None
     """Worlds each rollout worker steps at once; None: 4096 agent rows (4096 worlds of one agent, 2048 of two); dual's training defaults set 512."""
+    late_envs_per_worker: int | None = None
+    """Worlds per worker for the rest of the run once ``late_share`` of its budget is spent (None: ``envs_per_worker`` throughout): more rows per update once the policy has learned the task."""
+    late_share: float = 0.5
+    """Share of the budget (minutes, iterations or both) run on ``envs_per_worker`` worlds before ``late_envs_per_worker``."""
     iterations: int | None = None
     """PPO iterations (collect, then update); None runs until ``minutes`` are spent."""
     minutes: float | None = 15.0
     """Wall-clock budget; training stops after the iteration that crosses it (None: no limit)."""
     seed: int = 1
-    """Run seed: worker ``r`` seeds its worlds with ``seed * 1_000_003 + r * envs_per_worker`` and its torch RNG with ``seed + r``."""
+    """Run seed: worker ``r`` seeds its worlds from ``10**9 + seed * 10**6 + r * envs_per_worker`` on (the late worlds from ``500_000`` higher) and its torch RNG with ``seed + r``."""
     device: str = "cpu"
     """Torch device of the worlds and the networks ('cuda' gives each worker ``cuda:<local rank>``)."""
     compile_env: bool = True
@@ -169,6 +173,10 @@ class TrainConfig:
             check_choice("critic", self.critic, POLICIES)
         if self.envs_per_worker is not None:
             check_range("envs_per_worker", self.envs_per_worker, 1)
+        if self.late_envs_per_worker is not None:
+            check_range("late_envs_per_worker", self.late_envs_per_worker, 1)
+        if not 0.0 < self.late_share < 1.0:
+            raise ValueError(f"late_share={self.late_share} is out of range; allowed: > 0 and < 1")
         check_range("steps_per_env", self.steps_per_env, 1)
         check_range("learning_epochs", self.learning_epochs, 1)
         check_range("mini_batches", self.mini_batches, 1)
@@ -239,6 +247,22 @@ class TrainConfig:
         if self.validation_episodes is not None:
             return self.validation_episodes
         return max(1, VALIDATION_ROWS // num_agents)
+
+    def phases(self) -> list[TrainConfig]:
+        """The run as its phases: itself, or with ``late_envs_per_worker`` the first ``late_share`` of its
+        budget on ``envs_per_worker`` worlds and the rest on ``late_envs_per_worker`` (a phase left
+        without an iteration is dropped)."""
+        if self.late_envs_per_worker is None:
+            return [self]
+        first = replace(self, overrides=dict(self.overrides))
+        late = replace(self, overrides=dict(self.overrides), envs_per_worker=self.late_envs_per_worker, late_envs_per_worker=None)
+        if self.minutes is not None:
+            first.minutes = self.minutes * self.late_share
+            late.minutes = self.minutes - first.minutes
+        if self.iterations is not None:
+            first.iterations = max(1, round(self.iterations * self.late_share))
+            late.iterations = self.iterations - first.iterations
+        return [phase for phase in (first, late) if phase.iterations is None or phase.iterations > 0]
 
     def worlds_per_worker(self, num_agents: int) -> int:
         """``envs_per_worker``, or the default for a task of ``num_agents`` agents."""

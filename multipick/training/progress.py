@@ -88,7 +88,8 @@ class Progress:
     iterations and at the end.
     """
 
-    def __init__(self, stream=None, every: int = 10):
+    def __init__(self, stream=None, every: int = 10, later_seconds: float = 0.0):
+        self.later_seconds = later_seconds  # the budget of the run's phases after this one, shown in the time left
         self.stream = stream or sys.stdout
         self.every = every
         self.interactive = self.stream.isatty()
@@ -102,7 +103,7 @@ class Progress:
         self.shown += 1
         left = []
         if deadline is not None:
-            left.append(max(0.0, deadline - now))
+            left.append(max(0.0, deadline - now) + self.later_seconds)
         if last is not None:
             left.append(elapsed / self.shown * max(0, last - iteration))
         remaining = _clock(min(left)) if left else "?"

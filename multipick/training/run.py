@@ -31,9 +31,13 @@ TRAINING_SEED_BASE = 1_000_000_000
 """Training worlds have seeds from here up, so evaluation seeds below it are never seen in training."""
 
 
-def world_seed(config: TrainConfig, rank: int) -> int:
-    """Seed of the first world of worker ``rank`` (its worlds follow consecutively)."""
-    return TRAINING_SEED_BASE + config.seed * 1_000_000 + rank * config.envs_per_worker
+LATE_SEED_OFFSET = 500_000
+"""The late phase's worlds (``late_envs_per_worker``) have seeds this far above the first phase's, so they draw new scenes."""
+
+
+def world_seed(config: TrainConfig, rank: int, phase: int = 0) -> int:
+    """Seed of the first world of worker ``rank`` in phase ``phase`` of the run (its worlds follow consecutively)."""
+    return TRAINING_SEED_BASE + config.seed * 1_000_000 + phase * LATE_SEED_OFFSET + rank * config.envs_per_worker
 
 
 def run_training(
@@ -49,7 +53,8 @@ def run_training(
             a ``TrainingObserver`` or None, made once the worlds exist (a recorder, say).
 
     Returns:
-        The summary of :meth:`MultipickRunner.train` plus ``run_dir``.
+        The summary of :meth:`MultipickRunner.train` plus ``run_dir``; with ``late_envs_per_worker``,
+        the two phases' together (see :meth:`TrainConfig.phases`).
     """
     config.validate()
     workers = Workers()
@@ -63,13 +68,54 @@ def run_training(
     if resume is not None and checkpoint is None:
         raise ValueError(f"{run_dir} holds no checkpoint to resume from")
 
+    # The run's phases, each continuing from the checkpoint the one before ended with
+    config.envs_per_worker = config.worlds_per_worker(len(make_task(config.task, **config.overrides).config.agents))
+    summaries, phases = [], config.phases()
+    for phase, phase_config in enumerate(phases):
+        if summaries:
+            if summaries[-1]["stopped"]:
+                break
+            if workers.distributed:
+                dist.barrier()  # the first phase's last checkpoint is written before any worker reads it
+            checkpoint = latest_checkpoint(run_dir)
+            if workers.rank == 0 and not quiet:
+                print(f"from iteration {summaries[-1]['iterations']}: {phase_config.envs_per_worker} worlds per worker")
+        saved = config if phase == 0 else phase_config  # config.json: the whole run's budget, or the late phase to resume
+        later = sum(60.0 * p.minutes for p in phases[phase + 1 :] if p.minutes is not None)  # shown in the time left
+        summaries.append(_train_phase(phase_config, saved, phase, later, run_dir, checkpoint, workers, device, quiet, observer_factory))
+    summary = _joined(summaries)
+    if workers.rank == 0:
+        brief = {key: value for key, value in summary.items() if key != "history"}
+        atomic_write_text(json.dumps(brief, indent=2) + "\n", run_dir / "summary.json")
+    if workers.distributed:
+        dist.barrier()
+        dist.destroy_process_group()
+    return summary
+
+
+def _train_phase(
+    config: TrainConfig,
+    saved: TrainConfig,
+    phase: int,
+    later_seconds: float,
+    run_dir: Path,
+    checkpoint: Path | None,
+    workers: Workers,
+    device,
+    quiet: bool,
+    observer_factory,
+) -> dict:
+    """Builds the worlds and the runner of phase ``phase`` (``config``), continues from ``checkpoint``
+    (None: from the start), trains the phase's budget and appends its iterations to ``progress.json``;
+    ``saved`` is the configuration written to ``config.json``, what a resume continues, and
+    ``later_seconds`` the budget of the phases after this one."""
     task = make_task(config.task, **config.overrides)
     task_config = task.config
     check_mid_task_starts(task, config.mid_task_starts)  # checked before the worlds are built
     config.envs_per_worker = config.worlds_per_worker(len(task_config.agents))
     curriculum = config.obstacle_curriculum(task_config.scene.num_obstacles, task_config.max_steps)  # checked before the worlds are built
     vec = multipick.make_vec_env(
-        config.task, num_envs=config.envs_per_worker, device=device, seed=world_seed(config, workers.rank),
+        config.task, num_envs=config.envs_per_worker, device=device, seed=world_seed(config, workers.rank, phase),
         compile=config.compile_env, **config.overrides,
     )  # fmt: skip
     replay_schedule = config.replay_schedule()
@@ -92,7 +138,7 @@ def run_training(
     }
     if workers.rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(json.dumps(config.as_dict(), indent=2, default=str) + "\n", run_dir / "config.json")
+        atomic_write_text(json.dumps(saved.as_dict(), indent=2, default=str) + "\n", run_dir / "config.json")
     validation = None
     scenes = config.validation_scenes(len(vec.agents))
     if scenes > 0 and workers.rank == 0:
@@ -122,7 +168,7 @@ def run_training(
         observer = observer_factory(config, vec, workers.rank, run_dir, runner.current_learning_iteration)
         if observer is not None:
             runner.observers.append(observer)
-    progress = Progress() if workers.rank == 0 and not quiet else None
+    progress = Progress(later_seconds=later_seconds) if workers.rank == 0 and not quiet else None
     try:
         summary = runner.train(config.iterations, config.minutes, progress)
     finally:
@@ -138,11 +184,19 @@ def run_training(
         offset = earlier[-1]["seconds"] if earlier else 0.0  # training time counts on across resumes
         later = [{**record, "seconds": record["seconds"] + offset} for record in summary["history"]]
         atomic_write_text(json.dumps(earlier + later, indent=1) + "\n", history_path)
-        brief = {key: value for key, value in summary.items() if key != "history"}
-        atomic_write_text(json.dumps(brief, indent=2) + "\n", run_dir / "summary.json")
-    if workers.distributed:
-        dist.barrier()
-        dist.destroy_process_group()
+    return summary
+
+
+def _joined(summaries: list[dict]) -> dict:
+    """One summary of consecutive phases: the last one's, with the time, the history and the
+    env-steps/s of all of them."""
+    summary = dict(summaries[-1])
+    if len(summaries) > 1:
+        seconds = sum(s["seconds"] for s in summaries)
+        summary["seconds"] = seconds
+        summary["env_steps_per_second"] = sum(s["env_steps_per_second"] * s["seconds"] for s in summaries) / max(seconds, 1e-9)
+        summary["history"] = [record for s in summaries for record in s["history"]]
+        summary["validation"] = [record for s in summaries for record in s["validation"]]
     return summary
 
 

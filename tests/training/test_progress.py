@@ -49,3 +49,11 @@ def test_an_iteration_in_which_no_episode_ended_says_so_instead_of_nan():
     line = line_of(record_of(episodes=0, successes=0, blocking=True))
     assert "no episode ended in this iteration" in line and "nan" not in line
     assert "1,234 env-steps/s" in line and "it 20/40" in line
+
+
+def test_the_time_left_counts_the_later_phases_of_the_budget():
+    import time
+
+    stream = io.StringIO()
+    Progress(stream, every=1, later_seconds=900.0).update(record_of(episodes=1, successes=1), None, time.monotonic() + 60.0)
+    assert "0:16:00 left" in stream.getvalue() or "0:15:59 left" in stream.getvalue()  # its own minute and 15 later

@@ -67,6 +67,32 @@ def test_resume_continues_the_iteration_count(tiny_config):
     assert before  # the optimiser state travels with the checkpoint
 
 
+def test_late_worlds_continue_the_run_with_more_worlds_per_worker(tiny_config, capsys):
+    config = tiny_config(iterations=4, late_envs_per_worker=24, late_share=0.5, validation_episodes=0)
+    summary = run_training(config, quiet=True)
+    assert summary["iterations"] == 4
+    assert [n for n, _ in checkpoints(summary["run_dir"])] == [1, 2, 3, 4]
+    history = json.loads(open(f"{summary['run_dir']}/progress.json").read())
+    assert [record["iteration"] for record in history] == [1, 2, 3, 4]
+    assert [record["iteration"] for record in summary["history"]] == [1, 2, 3, 4]
+    late = read_checkpoint(f"{summary['run_dir']}/model_4.pt")["infos"]["train_config"]
+    first = read_checkpoint(f"{summary['run_dir']}/model_2.pt")["infos"]["train_config"]
+    assert (first["envs_per_worker"], late["envs_per_worker"]) == (16, 24)
+    saved = json.loads(open(f"{summary['run_dir']}/config.json").read())
+    assert (saved["envs_per_worker"], saved["late_envs_per_worker"]) == (24, None)  # a resume goes on with the late worlds
+
+
+def test_the_budget_splits_at_the_late_share():
+    from multipick.training.config import TrainConfig
+
+    first, late = TrainConfig(minutes=30.0, iterations=None, envs_per_worker=512, late_envs_per_worker=2048, late_share=0.4).phases()
+    assert (first.minutes, late.minutes) == (12.0, 18.0) and (first.envs_per_worker, late.envs_per_worker) == (512, 2048)
+    assert TrainConfig(minutes=None, iterations=1, late_envs_per_worker=64).phases()[0].iterations == 1  # no late iteration left
+    assert len(TrainConfig(minutes=None, iterations=1, late_envs_per_worker=64).phases()) == 1
+    with pytest.raises(ValueError, match="late_share=1.0 is out of range"):
+        TrainConfig(late_share=1.0).validate()
+
+
 def test_per_role_policy_trains_a_network_per_role(tiny_config):
     summary = run_training(tiny_config(task="dual", policy="per-role", iterations=1), quiet=True)
     policy = Policy.load(summary["checkpoint"])
