@@ -49,10 +49,10 @@ class TrainConfig:
     """Task config fields set by name, as ``make_env`` takes them."""
     envs_per_worker: int | None = None
     """Worlds each rollout worker steps at once; None: 4096 agent rows (4096 worlds of one agent, 2048 of two); dual's training defaults set 512."""
-    late_envs_per_worker: int | None = None
-    """Worlds per worker for the rest of the run once ``late_share`` of its budget is spent (None: ``envs_per_worker`` throughout): more rows per update once the policy has learned the task."""
+    late_world_factor: int = 1
+    """Once ``late_share`` of the budget is spent, the run goes on with this many times ``envs_per_worker`` worlds per worker (1: the same worlds throughout): more rows per update once the policy has learned the task."""
     late_share: float = 0.5
-    """Share of the budget (minutes, iterations or both) run on ``envs_per_worker`` worlds before ``late_envs_per_worker``."""
+    """Share of the budget (minutes, iterations or both) run on ``envs_per_worker`` worlds before ``late_world_factor`` times as many."""
     iterations: int | None = None
     """PPO iterations (collect, then update); None runs until ``minutes`` are spent."""
     minutes: float | None = 15.0
@@ -173,8 +173,7 @@ class TrainConfig:
             check_choice("critic", self.critic, POLICIES)
         if self.envs_per_worker is not None:
             check_range("envs_per_worker", self.envs_per_worker, 1)
-        if self.late_envs_per_worker is not None:
-            check_range("late_envs_per_worker", self.late_envs_per_worker, 1)
+        check_range("late_world_factor", self.late_world_factor, 1)
         if not 0.0 < self.late_share < 1.0:
             raise ValueError(f"late_share={self.late_share} is out of range; allowed: > 0 and < 1")
         check_range("steps_per_env", self.steps_per_env, 1)
@@ -248,14 +247,16 @@ class TrainConfig:
             return self.validation_episodes
         return max(1, VALIDATION_ROWS // num_agents)
 
-    def phases(self) -> list[TrainConfig]:
-        """The run as its phases: itself, or with ``late_envs_per_worker`` the first ``late_share`` of its
-        budget on ``envs_per_worker`` worlds and the rest on ``late_envs_per_worker`` (a phase left
-        without an iteration is dropped)."""
-        if self.late_envs_per_worker is None:
-            return [self]
-        first = replace(self, overrides=dict(self.overrides))
-        late = replace(self, overrides=dict(self.overrides), envs_per_worker=self.late_envs_per_worker, late_envs_per_worker=None)
+    def phases(self, num_agents: int) -> list[TrainConfig]:
+        """The run as its phases, for a task of ``num_agents`` agents: itself, or with a
+        ``late_world_factor`` above 1 the first ``late_share`` of its budget on ``envs_per_worker``
+        worlds and the rest on ``late_world_factor`` times as many (a phase left without an iteration
+        is dropped). Each phase has its worlds per worker set."""
+        worlds = self.worlds_per_worker(num_agents)
+        if self.late_world_factor == 1:
+            return [replace(self, overrides=dict(self.overrides), envs_per_worker=worlds)]
+        first = replace(self, overrides=dict(self.overrides), envs_per_worker=worlds)
+        late = replace(self, overrides=dict(self.overrides), envs_per_worker=worlds * self.late_world_factor, late_world_factor=1)
         if self.minutes is not None:
             first.minutes = self.minutes * self.late_share
             late.minutes = self.minutes - first.minutes

@@ -32,7 +32,7 @@ TRAINING_SEED_BASE = 1_000_000_000
 
 
 LATE_SEED_OFFSET = 500_000
-"""The late phase's worlds (``late_envs_per_worker``) have seeds this far above the first phase's, so they draw new scenes."""
+"""The late phase's worlds (``late_world_factor``) have seeds this far above the first phase's, so they draw new scenes."""
 
 
 def world_seed(config: TrainConfig, rank: int, phase: int = 0) -> int:
@@ -53,7 +53,7 @@ def run_training(
             a ``TrainingObserver`` or None, made once the worlds exist (a recorder, say).
 
     Returns:
-        The summary of :meth:`MultipickRunner.train` plus ``run_dir``; with ``late_envs_per_worker``,
+        The summary of :meth:`MultipickRunner.train` plus ``run_dir``; with a ``late_world_factor``,
         the two phases' together (see :meth:`TrainConfig.phases`).
     """
     config.validate()
@@ -69,8 +69,9 @@ def run_training(
         raise ValueError(f"{run_dir} holds no checkpoint to resume from")
 
     # The run's phases, each continuing from the checkpoint the one before ended with
-    config.envs_per_worker = config.worlds_per_worker(len(make_task(config.task, **config.overrides).config.agents))
-    summaries, phases = [], config.phases()
+    num_agents = len(make_task(config.task, **config.overrides).config.agents)
+    config.envs_per_worker = config.worlds_per_worker(num_agents)
+    summaries, phases = [], config.phases(num_agents)
     for phase, phase_config in enumerate(phases):
         if summaries:
             if summaries[-1]["stopped"]:

@@ -68,7 +68,7 @@ def test_resume_continues_the_iteration_count(tiny_config):
 
 
 def test_late_worlds_continue_the_run_with_more_worlds_per_worker(tiny_config, capsys):
-    config = tiny_config(iterations=4, late_envs_per_worker=24, late_share=0.5, validation_episodes=0)
+    config = tiny_config(iterations=4, late_world_factor=2, late_share=0.5, validation_episodes=0)
     summary = run_training(config, quiet=True)
     assert summary["iterations"] == 4
     assert [n for n, _ in checkpoints(summary["run_dir"])] == [1, 2, 3, 4]
@@ -77,20 +77,22 @@ def test_late_worlds_continue_the_run_with_more_worlds_per_worker(tiny_config, c
     assert [record["iteration"] for record in summary["history"]] == [1, 2, 3, 4]
     late = read_checkpoint(f"{summary['run_dir']}/model_4.pt")["infos"]["train_config"]
     first = read_checkpoint(f"{summary['run_dir']}/model_2.pt")["infos"]["train_config"]
-    assert (first["envs_per_worker"], late["envs_per_worker"]) == (16, 24)
+    assert (first["envs_per_worker"], late["envs_per_worker"]) == (16, 32)
     saved = json.loads(open(f"{summary['run_dir']}/config.json").read())
-    assert (saved["envs_per_worker"], saved["late_envs_per_worker"]) == (24, None)  # a resume goes on with the late worlds
+    assert (saved["envs_per_worker"], saved["late_world_factor"]) == (32, 1)  # a resume goes on with the late worlds
 
 
 def test_the_budget_splits_at_the_late_share():
     from multipick.training.config import TrainConfig
 
-    first, late = TrainConfig(minutes=30.0, iterations=None, envs_per_worker=512, late_envs_per_worker=2048, late_share=0.4).phases()
+    first, late = TrainConfig(minutes=30.0, iterations=None, envs_per_worker=512, late_world_factor=4, late_share=0.4).phases(2)
     assert (first.minutes, late.minutes) == (12.0, 18.0) and (first.envs_per_worker, late.envs_per_worker) == (512, 2048)
-    assert TrainConfig(minutes=None, iterations=1, late_envs_per_worker=64).phases()[0].iterations == 1  # no late iteration left
-    assert len(TrainConfig(minutes=None, iterations=1, late_envs_per_worker=64).phases()) == 1
+    only = TrainConfig(minutes=None, iterations=1, late_world_factor=4).phases(2)
+    assert len(only) == 1 and only[0].iterations == 1 and only[0].envs_per_worker == 2048  # no late iteration left
     with pytest.raises(ValueError, match="late_share=1.0 is out of range"):
         TrainConfig(late_share=1.0).validate()
+    with pytest.raises(ValueError, match="late_world_factor=0"):
+        TrainConfig(late_world_factor=0).validate()
 
 
 def test_per_role_policy_trains_a_network_per_role(tiny_config):
