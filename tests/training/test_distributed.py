@@ -84,11 +84,12 @@ torch.save(captured, os.path.join(sys.argv[1], f"rank{os.environ['RANK']}.pt"))
 def test_train_command_launches_two_workers(tmp_path):
     argv = [sys.executable, "-m", "runners.cli", "train", "--task", "pick", "--workers", "2", "--envs-per-worker", "8",
             "--iterations", "2", "--eager", "--train", "steps_per_env=6", "--train", "hidden_dims=(16,16)",
-            "--train", "validation_episodes=8",
+            "--train", "validation_episodes=8", "--train", "late_world_factor=2",
             "--log-root", str(tmp_path), "--run", "launched"]  # fmt: skip
     done = subprocess.run(argv, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "policy: " in done.stdout and done.stdout.count("training done") == 1
+    assert "from iteration 1: 16 worlds per worker" in done.stdout  # both workers went on to the late phase together
     summary = json.loads((tmp_path / "launched" / "summary.json").read_text())
     assert summary["iterations"] == 2
     assert Path(summary["checkpoint"]).name == "model_2.pt"
