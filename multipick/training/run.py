@@ -113,7 +113,6 @@ def _train_phase(
     task = make_task(config.task, **config.overrides)
     task_config = task.config
     check_mid_task_starts(task, config.mid_task_starts)  # checked before the worlds are built
-    config.envs_per_worker = config.worlds_per_worker(len(task_config.agents))
     curriculum = config.obstacle_curriculum(task_config.scene.num_obstacles, task_config.max_steps)  # checked before the worlds are built
     vec = multipick.make_vec_env(
         config.task, num_envs=config.envs_per_worker, device=device, seed=world_seed(config, workers.rank, phase),
