@@ -53,9 +53,9 @@ def measure_stages(
     world = env.world
     world._kernels = tuple(timed(name, kernel) for name, kernel in zip(STAGES[:4], world._kernels))
     env._motion_terms = timed("rewards", env._motion_terms)
-    env.task.advance = timed("task", env.task.advance)
+    env._advance_task = timed("task", env._advance_task)
     env.observations = timed("observations", env.observations)
-    env._reset_idx = timed("resets", env._reset_idx)
+    env._reset_finished = timed("resets", env._reset_finished)
 
     world.draw_next_scenes()  # as training's first reset does: the timed resets then draw ahead in full batches
     random_actions = random_action_source(env)

@@ -79,8 +79,12 @@ class VecEnv:
         # The observations and the critic's state, each with the task's phases and progress: one kernel each
         self._observe = compiled(self._observe_now, self.device, compile)
         self._critic_state = compiled(self._critic_state_now, self.device, compile)
-        # The task's targets are a small pure function of the state: one kernel
+        # The task's targets are a small pure function of the state: one kernel, and one more with
+        # the restart of D_min and D_s0 of the agents whose target changed
         self._task_targets = compiled(task.targets, self.device, compile)
+        self._retargeted = compiled(self._retargeted_now, self.device, compile)
+        # The task's cuts, holds and places: one kernel that updates the task's state in place
+        self._advance_task = compiled(task.advance, self.device, compile)
         B, A, n = num_envs, len(self.agents), self.world.n_joints
         dev = self.device
         self.steps = torch.zeros(B, dtype=torch.int64, device=dev)
@@ -103,8 +107,8 @@ class VecEnv:
         self.mid_task_share = 0.0  # share of the episodes that start right after an earlier cut (see start_mid_task)
         self.task.reset_idx(self.world, torch.arange(B, device=dev))
         self.episode_start_cuts = self.task.bunches_cut.clone()  # (B,) bunches cut when each episode started
-        self.targets = self._task_targets(self.world)  # (B, A, 3) each agent's current target
-        self._restart_targets(torch.ones(B, A, dtype=torch.bool, device=dev))
+        self.targets = torch.zeros(B, A, 3, device=dev)  # (B, A, 3) each agent's current target
+        self._retarget(torch.ones(B, dtype=torch.bool, device=dev))
 
     # ------------------------------------------------------------------ spaces
     @property
@@ -153,13 +157,18 @@ class VecEnv:
         self._reset_idx(ids)
         return self.observations(), self._infos(None, None)
 
-    def _reset_idx(self, env_ids: torch.Tensor, draw_ahead: bool = False, again: torch.Tensor | None = None) -> None:
-        """New scenes and fresh episode bookkeeping for the given worlds (``draw_ahead`` and ``again``:
-        see :meth:`World.reset_idx`; the resets inside ``step`` draw ahead)."""
+    def _reset_idx(self, env_ids: torch.Tensor) -> None:
+        """New scenes and fresh episode bookkeeping for the given worlds (see :meth:`World.reset_idx`)."""
         if env_ids.numel() == 0:
             return
-        self.world.reset_idx(env_ids, draw_ahead=draw_ahead, again=again)
+        self.world.reset_idx(env_ids)
         self._restart_episodes(env_ids)
+
+    def _reset_finished(self, ended: torch.Tensor, again: torch.Tensor | None) -> None:
+        """New scenes, drawn ahead, and fresh bookkeeping for the worlds ``ended`` ``(m,)`` that finished
+        this step (``again``: see :meth:`World.reset_idx`); the step reads their targets afresh."""
+        self.world.reset_idx(ended, draw_ahead=True, again=again)
+        self._restart_bookkeeping(ended)
 
     def replay_failed_scenes(self, times: int) -> None:
         """From now on a world whose episode fails (a collision, a failed task or a time-out) plays the
@@ -284,7 +293,14 @@ class VecEnv:
         return reaches
 
     def _restart_episodes(self, env_ids: torch.Tensor) -> None:
-        """Fresh episode bookkeeping for the given worlds, in the scene they hold now."""
+        """Fresh episode bookkeeping and targets for the given worlds, in the scene they hold now."""
+        self._restart_bookkeeping(env_ids)
+        restarted = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        restarted[env_ids] = True
+        self._retarget(restarted)
+
+    def _restart_bookkeeping(self, env_ids: torch.Tensor) -> None:
+        """Fresh task state and episode counters for the given worlds (their targets are left to :meth:`_retarget`)."""
         self.task.reset_idx(self.world, env_ids)
         if self.mid_task_share:
             self._start_mid_task(env_ids)
@@ -296,17 +312,23 @@ class VecEnv:
         self.episode_contacts[env_ids] = 0
         self.episode_blocked[env_ids] = 0
         self.episode_collision_share[env_ids] = self.collision_share
-        changed = torch.zeros(self.num_envs, len(self.agents), dtype=torch.bool, device=self.device)
-        changed[env_ids] = True
-        self.targets = self._task_targets(self.world)
-        self._restart_targets(changed)
 
-    def _restart_targets(self, changed: torch.Tensor) -> None:
-        """Restarts ``D_min`` and ``D_s0`` of agents whose target changed, ``changed`` ``(B, A)``."""
-        distance = (self.targets - self.world.tool_point).norm(dim=-1)
-        self.best_distance = torch.where(changed, distance, self.best_distance)
-        self.start_distance = torch.where(changed, distance, self.start_distance)
-        self.target_reached = self.target_reached & ~changed
+    def _retarget(self, restarted: torch.Tensor, before: torch.Tensor | None = None) -> None:
+        """Reads every agent's target afresh and restarts ``D_min`` and ``D_s0`` of the agents whose
+        world restarted, ``restarted`` ``(B,)`` bool, or whose target moved from ``before`` ``(B, A, 3)``."""
+        self.targets, self.best_distance, self.start_distance, self.target_reached = self._retargeted(restarted, before)
+
+    def _retargeted_now(self, restarted: torch.Tensor, before: torch.Tensor | None):
+        """What :meth:`_retarget` sets: the targets ``(B, A, 3)``, ``D_min``, ``D_s0`` and the
+        reached flags ``(B, A)``."""
+        targets = self.task.targets(self.world)
+        changed = restarted.unsqueeze(-1).expand(-1, targets.shape[1])  # (B, A)
+        if before is not None:
+            changed = changed | (targets != before).any(dim=-1)
+        distance = (targets - self.world.tool_point).norm(dim=-1)
+        best = torch.where(changed, distance, self.best_distance)
+        start = torch.where(changed, distance, self.start_distance)
+        return targets, best, start, self.target_reached & ~changed
 
     # ------------------------------------------------------------------ step
     def step(self, actions: dict[str, torch.Tensor]):
@@ -367,7 +389,7 @@ class VecEnv:
             collision = collision + torch.where(payers, self.blocked_move_cost * self.episode_collision_share, 0.0)
             self.episode_blocked += world_blocked
         self.target_reached = self.target_reached | (within & ~collided)
-        events = self.task.advance(world, within & ~collided)
+        events = self._advance_task(world, within & ~collided)
         crashed = collided[:, 0]
         if self.contacts_forgiven:
             crashed = self._forgive(crashed, geometry_before, tool_before)
@@ -385,13 +407,14 @@ class VecEnv:
         episode = None
         if bool(done.any()):
             episode = self._episode_stats(done, success, crashed | (self.episode_contacts > 0))
-        self.targets = self._task_targets(world)
-        self._restart_targets((self.targets != targets).any(dim=-1))
         for observer in self.step_observers:
             observer(self, action, targets, step_terms, episode)
+        restarted = torch.zeros_like(done)  # (B,) the worlds that start a new episode now
         if self.autoreset and episode is not None:
             ended = done.nonzero(as_tuple=True)[0]
-            self._reset_idx(ended, draw_ahead=True, again=self._replays(ended, success[ended]))
+            self._reset_finished(ended, self._replays(ended, success[ended]))
+            restarted = done
+        self._retarget(restarted, before=targets)  # the targets the task's events and the new scenes set
 
         observations = self.observations()
         rewards = {agent: reward[:, i] for i, agent in enumerate(self.agents)}

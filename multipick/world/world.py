@@ -144,6 +144,7 @@ class World:
         # Streams
         self.world_seed = world_seeds(seed, B, dev)  # (B,)
         self.episode = torch.zeros(B, dtype=torch.int64, device=dev)  # (B,) episode index of each world
+        self.next_key = stream_keys(self.world_seed, self.episode)  # (B,) stream key of each world's next scene
 
         # Arms
         self.episode_start_q = self.start_q.expand(B, A, n).clone()  # (B, A, n) pose each episode starts in
@@ -198,6 +199,7 @@ class World:
         """
         self.world_seed[env_ids] = seeds.to(self.device, torch.int64)
         self.episode[env_ids] = 0 if episodes is None else episodes.to(self.device, torch.int64)
+        self.next_key[env_ids] = stream_keys(self.world_seed[env_ids], self.episode[env_ids])
 
     def reset_idx(self, env_ids: torch.Tensor, draw_ahead: bool = False, again: torch.Tensor | None = None) -> None:
         """Draws new scenes for the given worlds and puts their arms in the episode's start pose.
@@ -214,10 +216,14 @@ class World:
         if env_ids.numel() == 0:
             return
         episode = self.episode[env_ids]  # (m,) the stream episode each world draws
-        if again is not None:
+        seeds = self.world_seed[env_ids]
+        if again is None:
+            keys = self.next_key[env_ids]
+        else:
             episode = (episode - again.to(episode.dtype)).clamp_min(0)
-        keys = stream_keys(self.world_seed[env_ids], episode)
+            keys = stream_keys(seeds, episode)
         self.episode[env_ids] = episode + 1
+        self.next_key[env_ids] = stream_keys(seeds, episode + 1)
         if not draw_ahead:
             self._store_scenes(env_ids, self._draw_scenes(keys))
             return
@@ -250,8 +256,7 @@ class World:
 
     def _waiting_next_scenes(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Every world's next stream key ``(B,)`` and the worlds whose next scene is not drawn yet ``(w,)``."""
-        next_keys = stream_keys(self.world_seed, self.episode)
-        return next_keys, self.next_scenes.waiting(next_keys)
+        return self.next_key, self.next_scenes.waiting(self.next_key)
 
     def _store_scenes(self, env_ids: torch.Tensor, scenes: list[torch.Tensor]) -> None:
         """Makes ``scenes`` (fields in the order of :attr:`_SCENE`, each ``(m, ...)``) the scenes of ``env_ids``."""

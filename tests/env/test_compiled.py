@@ -61,3 +61,34 @@ def test_compiled_nearest_obstacles_are_listed_in_the_eager_order(count):
     assert torch.equal(compiled[present], eager[present])  # the present obstacles: the very same slots
     listed = compiled.sort(-1).values
     assert bool((listed[..., 1:] > listed[..., :-1]).all())  # every slot listed once at most
+
+
+@pytest.mark.parametrize("done_target", ["home", "stay"])
+def test_compiled_task_events_match_eager_events(done_target):
+    # Random "within tolerance" flags cut, hold, drop and place bunches far more often than random
+    # moves do: the compiled state machine must count and reward them as the eager one does
+    B = 64
+    eager = multipick.make_vec_env("dual", num_envs=B, seed=2, done_target=done_target)
+    fused = multipick.make_vec_env("dual", num_envs=B, seed=2, done_target=done_target, compile=True)
+    generator = torch.Generator().manual_seed(4)
+    events = 0
+    for _ in range(12):
+        within = torch.rand(B, 2, generator=generator) < 0.6
+        a = eager.task.advance(eager.world, within)
+        b = fused._advance_task(fused.world, within)
+        for field in ("success", "failed", "team"):
+            assert torch.equal(getattr(a, field), getattr(b, field)), field
+        for name in ("bunches_cut", "bunches_placed", "bunches_dropped", "carried_bunch"):
+            assert torch.equal(getattr(eager.task, name), getattr(fused.task, name)), name
+        assert torch.allclose(eager.task.rest_point, fused.task.rest_point, atol=1e-6)  # tool points of compiled kinematics
+        assert torch.equal(eager.world.carrying, fused.world.carrying)
+        events += int(a.team.ne(0).sum())
+    assert events > 0 and int(eager.task.bunches_placed.sum()) > 0  # cuts and places were exercised
+    # The retargeting kernel reads the new targets as the eager code does
+    restarted = torch.zeros(B, dtype=torch.bool)
+    before = eager.targets.clone()
+    eager._retarget(restarted, before=before)
+    fused._retarget(restarted, before=before)
+    assert torch.allclose(eager.targets, fused.targets, atol=1e-6)
+    assert torch.allclose(eager.best_distance, fused.best_distance, atol=1e-6)
+    assert torch.equal(eager.target_reached, fused.target_reached)
