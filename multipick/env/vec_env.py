@@ -108,7 +108,7 @@ class VecEnv:
         self.task.reset_idx(self.world, torch.arange(B, device=dev))
         self.episode_start_cuts = self.task.bunches_cut.clone()  # (B,) bunches cut when each episode started
         self.targets = torch.zeros(B, A, 3, device=dev)  # (B, A, 3) each agent's current target
-        self._retarget(torch.ones(B, dtype=torch.bool, device=dev))
+        self._retarget(torch.ones(B, A, dtype=torch.bool, device=dev))
 
     # ------------------------------------------------------------------ spaces
     @property
@@ -295,7 +295,7 @@ class VecEnv:
     def _restart_episodes(self, env_ids: torch.Tensor) -> None:
         """Fresh episode bookkeeping and targets for the given worlds, in the scene they hold now."""
         self._restart_bookkeeping(env_ids)
-        restarted = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        restarted = torch.zeros(self.num_envs, len(self.agents), dtype=torch.bool, device=self.device)
         restarted[env_ids] = True
         self._retarget(restarted)
 
@@ -315,14 +315,16 @@ class VecEnv:
 
     def _retarget(self, restarted: torch.Tensor, before: torch.Tensor | None = None) -> None:
         """Reads every agent's target afresh and restarts ``D_min`` and ``D_s0`` of the agents whose
-        world restarted, ``restarted`` ``(B,)`` bool, or whose target moved from ``before`` ``(B, A, 3)``."""
+        episode restarted, ``restarted`` ``(B, A)`` bool (contiguous: a compiled kernel that
+        broadcasts a ``(B,)`` mask over the agents runs several times slower), or whose target moved
+        from ``before`` ``(B, A, 3)``."""
         self.targets, self.best_distance, self.start_distance, self.target_reached = self._retargeted(restarted, before)
 
     def _retargeted_now(self, restarted: torch.Tensor, before: torch.Tensor | None):
         """What :meth:`_retarget` sets: the targets ``(B, A, 3)``, ``D_min``, ``D_s0`` and the
         reached flags ``(B, A)``."""
         targets = self.task.targets(self.world)
-        changed = restarted.unsqueeze(-1).expand(-1, targets.shape[1])  # (B, A)
+        changed = restarted
         if before is not None:
             changed = changed | (targets != before).any(dim=-1)
         distance = (targets - self.world.tool_point).norm(dim=-1)
@@ -409,11 +411,11 @@ class VecEnv:
             episode = self._episode_stats(done, success, crashed | (self.episode_contacts > 0))
         for observer in self.step_observers:
             observer(self, action, targets, step_terms, episode)
-        restarted = torch.zeros_like(done)  # (B,) the worlds that start a new episode now
+        restarted = torch.zeros_like(touching)  # (B, A) the agents whose episode starts now
         if self.autoreset and episode is not None:
             ended = done.nonzero(as_tuple=True)[0]
             self._reset_finished(ended, self._replays(ended, success[ended]))
-            restarted = done
+            restarted = done.unsqueeze(-1).expand_as(touching).contiguous()
         self._retarget(restarted, before=targets)  # the targets the task's events and the new scenes set
 
         observations = self.observations()

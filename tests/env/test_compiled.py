@@ -85,7 +85,7 @@ def test_compiled_task_events_match_eager_events(done_target):
         events += int(a.team.ne(0).sum())
     assert events > 0 and int(eager.task.bunches_placed.sum()) > 0  # cuts and places were exercised
     # The retargeting kernel reads the new targets as the eager code does
-    restarted = torch.zeros(B, dtype=torch.bool)
+    restarted = torch.zeros(B, 2, dtype=torch.bool)
     before = eager.targets.clone()
     eager._retarget(restarted, before=before)
     fused._retarget(restarted, before=before)
