@@ -23,7 +23,8 @@ default = faults_per_step(5)
 environ = {}
 applied = keep_freed_memory(environ)
 faults_per_step(5)  # the heap grows once to hold a step's tensors
-print(default, faults_per_step(10), applied, sorted(environ))
+# the fewest of three windows: a window where a scene draw grows the heap once more still faults
+print(default, min(faults_per_step(10) for _ in range(3)), applied, sorted(environ))
 """
 
 
@@ -45,6 +46,6 @@ def test_a_step_stops_faulting_in_fresh_pages_and_children_inherit_the_settings(
     assert done.returncode == 0, done.stderr
     default, kept, applied, names = done.stdout.strip().split(" ", 3)
     assert float(default) > 500  # glibc's defaults: fresh mapped pages at every step
-    assert float(kept) < 100  # 0–15 here: none in steady state, a few where the heap grows once more
+    assert float(kept) < 100  # 0–15 here: none in steady state
     assert applied == "True" and names == str(["MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_"])
 
