@@ -253,9 +253,9 @@ class TrainConfig:
         worlds and the rest on ``late_world_factor`` times as many (a phase left without an iteration
         is dropped). Each phase has its worlds per worker set."""
         worlds = self.worlds_per_worker(num_agents)
-        if self.late_world_factor == 1:
-            return [replace(self, overrides=dict(self.overrides), envs_per_worker=worlds)]
         first = replace(self, overrides=dict(self.overrides), envs_per_worker=worlds)
+        if self.late_world_factor == 1:
+            return [first]
         late = replace(self, overrides=dict(self.overrides), envs_per_worker=worlds * self.late_world_factor, late_world_factor=1)
         if self.minutes is not None:
             first.minutes = self.minutes * self.late_share
