@@ -2,9 +2,9 @@
 
 The environment's parts are timed from outside, by wrapping the callables a step goes through on
 one environment instance: the world's four move kernels (kinematics, capsule–obstacle distances,
-arm contacts, carried-bunch contacts), the reward terms, the task's state machine, the
-observations and the resets of finished worlds (scene draws). What is left of the step's wall time
-is ``other`` (bookkeeping, episode statistics, Python). On CUDA every timer synchronises the
+arm contacts, carried-bunch contacts), the reward terms with the task's state machine (one kernel),
+the observations and the resets of finished worlds (scene draws). What is left of the step's wall
+time is ``other`` (the episodes' ends, bookkeeping, episode statistics, Python). On CUDA every timer synchronises the
 device, which removes the overlap of queued kernels, so the shares are a guide there, not a total.
 """
 
@@ -19,7 +19,7 @@ import multipick
 from runners.bench import obstacle_fields, random_action_source
 
 STAGES = (
-    "kinematics", "obstacle distances", "arm contacts", "bunch contacts", "rewards", "task", "observations", "resets",
+    "kinematics", "obstacle distances", "arm contacts", "bunch contacts", "rewards and task", "observations", "resets",
     "other",
 )  # fmt: skip
 """The stages, in the order of a step."""
@@ -52,8 +52,7 @@ def measure_stages(
 
     world = env.world
     world._kernels = tuple(timed(name, kernel) for name, kernel in zip(STAGES[:4], world._kernels))
-    env._motion_terms = timed("rewards", env._motion_terms)
-    env._advance_task = timed("task", env._advance_task)
+    env._settle = timed("rewards and task", env._settle)
     env.observations = timed("observations", env.observations)
     env._reset_finished = timed("resets", env._reset_finished)
 

@@ -75,16 +75,16 @@ class VecEnv:
             self.world, self.agents, config.observations, config.nearest_obstacles, config.max_steps,
             link_offsets=config.link_offsets, near_gaps=config.near_gaps, bunch_gaps=config.bunch_gaps,
         )
-        self._motion_terms = compiled(motion_terms, self.device, compile)
+        # A step's outcome in two kernels: the reward terms, contacts and the task's events of the
+        # move, then (after any forgiven contact) the episode ends and the terms' sums
+        self._settle = compiled(self._settle_now, self.device, compile)
+        self._tally = compiled(self._tally_now, self.device, compile)
         # The observations and the critic's state, each with the task's phases and progress: one kernel each
         self._observe = compiled(self._observe_now, self.device, compile)
         self._critic_state = compiled(self._critic_state_now, self.device, compile)
-        # The task's targets are a small pure function of the state: one kernel, and one more with
-        # the restart of D_min and D_s0 of the agents whose target changed
-        self._task_targets = compiled(task.targets, self.device, compile)
+        # The task's targets once the step's resets are done, with the restart of D_min and D_s0 of
+        # the agents whose target changed: one kernel
         self._retargeted = compiled(self._retargeted_now, self.device, compile)
-        # The task's cuts, holds and places: one kernel that updates the task's state in place
-        self._advance_task = compiled(task.advance, self.device, compile)
         B, A, n = num_envs, len(self.agents), self.world.n_joints
         dev = self.device
         self.steps = torch.zeros(B, dtype=torch.int64, device=dev)
@@ -357,13 +357,59 @@ class VecEnv:
         obstacle_before = world.obstacle_clearance() if self.blocked_move_margin else None  # (B, A) or None
         world.move(action)
         blocked = self._block(geometry_before, obstacle_before) if self.blocked_move_cost is not None else None  # (B, A) or None
+
+        # Reward terms, contacts and the task's events (targets read afresh: the world may have been edited since the last step)
+        touching, penetration = world.contacts()  # (B, A) each
+        blocked_collision = None  # (B, A): what the blocked moves cost, instead of k_obs
+        if blocked is not None:
+            world_blocked = blocked.any(dim=-1)  # (B,) the worlds whose move was not made
+            payers = world_blocked[:, None].expand_as(blocked) if cfg.collision_paid_by == "team" else blocked
+            blocked_collision = torch.where(payers, self.blocked_move_cost * self.episode_collision_share, 0.0)
+            self.episode_blocked += world_blocked
+        targets, goal, obstacle, time, collision, collided, events = self._settle(
+            capsules_before, param_before, gap_before, tool_before, touching, penetration, blocked_collision
+        )
+        crashed = collided[:, 0]
+        if self.contacts_forgiven:
+            crashed = self._forgive(crashed, geometry_before, tool_before)
+        self.last_action = action if blocked is None else torch.where(world_blocked[:, None, None], 0.0, action)  # the move made
+
+        # Episode ends
+        step_terms, reward, success, terminated, truncated, done, any_done = self._tally(
+            goal, obstacle, time, collision, events.team, events.success, events.failed, crashed
+        )
+        episode = None
+        if bool(any_done):
+            episode = self._episode_stats(done, success, crashed | (self.episode_contacts > 0))
+        for observer in self.step_observers:
+            observer(self, action, targets, step_terms, episode)
+        restarted = torch.zeros_like(touching)  # (B, A) the agents whose episode starts now
+        if self.autoreset and episode is not None:
+            ended = done.nonzero(as_tuple=True)[0]
+            self._reset_finished(ended, self._replays(ended, success[ended]))
+            restarted = done.unsqueeze(-1).expand_as(touching).contiguous()
+        self._retarget(restarted, before=targets)  # the targets the task's events and the new scenes set
+
+        observations = self.observations()
+        rewards = {agent: reward[:, i] for i, agent in enumerate(self.agents)}
+        terminations = {agent: terminated for agent in self.agents}
+        truncations = {agent: truncated for agent in self.agents}
+        return observations, rewards, terminations, truncations, self._infos(step_terms, episode)
+
+    def _settle_now(self, capsules_before, param_before, gap_before, tool_before, touching, penetration, blocked_collision):
+        """The move's reward terms, contacts and task events, in :meth:`step`'s first kernel.
+
+        Updates ``steps``, ``path_length``, ``D_min``, the reached flags and the task's state (its
+        cuts, holds and places). Returns the targets ``(B, A, 3)``, the goal, obstacle, time and
+        collision terms and the terminal contacts (of the whole world), ``(B, A)`` each, and the
+        task's :class:`TaskStep`.
+        """
+        world, cfg = self.world, self.config.rewards
         self.steps += 1
         self.path_length += (world.tool_point - tool_before).norm(dim=-1)
-
-        # Reward terms (targets read afresh: the world may have been edited since the last step)
-        targets = self._task_targets(world)
-        goal, obstacle, time, self.best_distance, within = self._motion_terms(
-            self.config.rewards,
+        targets = self.task.targets(world)
+        goal, obstacle, time, self.best_distance, within = motion_terms(
+            cfg,
             capsules_before,
             world.link_capsules,
             param_before,
@@ -380,49 +426,28 @@ class VecEnv:
             self.target_reached,
             world.solid,
         )
-        touching, penetration = world.contacts()  # (B, A) each
         collided = touching.any(dim=-1, keepdim=True).expand_as(touching)  # a contact ends it for every agent
-        collision = terms.collision(
-            collided if cfg.collision_paid_by == "team" else touching, penetration, cfg.k_obs * self.episode_collision_share, cfg.k_flex
-        )
-        if blocked is not None:  # the blocked moves' own price instead of k_obs
-            world_blocked = blocked.any(dim=-1)  # (B,) the worlds whose move was not made
-            payers = world_blocked[:, None].expand_as(blocked) if cfg.collision_paid_by == "team" else blocked
-            collision = collision + torch.where(payers, self.blocked_move_cost * self.episode_collision_share, 0.0)
-            self.episode_blocked += world_blocked
-        self.target_reached = self.target_reached | (within & ~collided)
-        events = self._advance_task(world, within & ~collided)
-        crashed = collided[:, 0]
-        if self.contacts_forgiven:
-            crashed = self._forgive(crashed, geometry_before, tool_before)
-        step_terms = torch.stack((goal, obstacle, time, collision, events.team), dim=-1)  # (B, A, T)
-        reward = step_terms.sum(dim=-1)
-        self.episode_terms += step_terms
-        self.last_action = action if blocked is None else torch.where(world_blocked[:, None, None], 0.0, action)  # the move made
+        payers = collided if cfg.collision_paid_by == "team" else touching
+        collision = terms.collision(payers, penetration, cfg.k_obs * self.episode_collision_share, cfg.k_flex)
+        if blocked_collision is not None:
+            collision = collision + blocked_collision
+        reached = within & ~collided
+        self.target_reached = self.target_reached | reached
+        events = self.task.advance(world, reached)
+        return targets, goal, obstacle, time, collision, collided, events
 
-        # Episode ends
-        completed = events.success & ~crashed
+    def _tally_now(self, goal, obstacle, time, collision, team, task_success, task_failed, crashed):
+        """The step's terms summed and the episodes' ends, in :meth:`step`'s second kernel: the terms
+        ``(B, A, T)``, the rewards ``(B, A)``, success, termination, truncation and end ``(B,)``, and
+        whether any episode ends (a 0-d tensor). Adds the terms to the episodes' sums."""
+        step_terms = torch.stack((goal, obstacle, time, collision, team), dim=-1)  # (B, A, T)
+        self.episode_terms += step_terms
+        completed = task_success & ~crashed
         success = completed & (self.episode_contacts == 0)  # a forgiven contact is no success
-        terminated = completed | crashed | events.failed
+        terminated = completed | crashed | task_failed
         truncated = (self.steps >= self.config.max_steps) & ~terminated
         done = terminated | truncated
-        episode = None
-        if bool(done.any()):
-            episode = self._episode_stats(done, success, crashed | (self.episode_contacts > 0))
-        for observer in self.step_observers:
-            observer(self, action, targets, step_terms, episode)
-        restarted = torch.zeros_like(touching)  # (B, A) the agents whose episode starts now
-        if self.autoreset and episode is not None:
-            ended = done.nonzero(as_tuple=True)[0]
-            self._reset_finished(ended, self._replays(ended, success[ended]))
-            restarted = done.unsqueeze(-1).expand_as(touching).contiguous()
-        self._retarget(restarted, before=targets)  # the targets the task's events and the new scenes set
-
-        observations = self.observations()
-        rewards = {agent: reward[:, i] for i, agent in enumerate(self.agents)}
-        terminations = {agent: terminated for agent in self.agents}
-        truncations = {agent: truncated for agent in self.agents}
-        return observations, rewards, terminations, truncations, self._infos(step_terms, episode)
+        return step_terms, step_terms.sum(dim=-1), success, terminated, truncated, done, done.any()
 
     def _block(self, geometry_before: tuple, obstacle_before: torch.Tensor | None) -> torch.Tensor:
         """Undoes the move of every world where an arm now touches something, or came nearer a rigid

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 import multipick
+from multipick.compiling import compiled
 from multipick.env.observations import _nearest_first
 from multipick.training.agent_rows import AgentRowsEnv
 
@@ -71,11 +72,12 @@ def test_compiled_task_events_match_eager_events(done_target):
     eager = multipick.make_vec_env("dual", num_envs=B, seed=2, done_target=done_target)
     fused = multipick.make_vec_env("dual", num_envs=B, seed=2, done_target=done_target, compile=True)
     generator = torch.Generator().manual_seed(4)
+    advance = compiled(fused.task.advance, "cpu")  # as the step's first kernel traces it
     events = 0
     for _ in range(12):
         within = torch.rand(B, 2, generator=generator) < 0.6
         a = eager.task.advance(eager.world, within)
-        b = fused._advance_task(fused.world, within)
+        b = advance(fused.world, within)
         for field in ("success", "failed", "team"):
             assert torch.equal(getattr(a, field), getattr(b, field)), field
         for name in ("bunches_cut", "bunches_placed", "bunches_dropped", "carried_bunch"):

@@ -13,7 +13,7 @@ def test_stages_add_up_to_the_step(task):
     assert sum(row["stages_ms"].values()) == pytest.approx(row["step_ms"], rel=1e-6) or row["stages_ms"]["other"] == 0.0
     assert sum(row["share"].values()) == pytest.approx(1.0, abs=1e-6) or row["stages_ms"]["other"] == 0.0
     timed = [name for name in STAGES if row["stages_ms"][name] > 0]
-    assert {"kinematics", "obstacle distances", "rewards", "observations"} <= set(timed)
+    assert {"kinematics", "obstacle distances", "rewards and task", "observations"} <= set(timed)
     assert (row["stages_ms"]["bunch contacts"] > 0) == (task == "dual")
 
 
