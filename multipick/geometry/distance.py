@@ -67,13 +67,18 @@ def _components(x: torch.Tensor, ndim: int, trailing: int = 1) -> torch.Tensor:
     """
     lead = x.dim() - trailing
     x = x.reshape((1,) * (ndim - lead) + tuple(x.shape))
-    # A compiled trace stacks the components: compiled with the copy below (and the kinematics'
-    # eager cosines), dual's step at 4096 worlds took twice as long
+    order = (*range(ndim, ndim + trailing), *range(ndim))
+    # A compiled trace reads the components of storage laid out worlds last where they are (each
+    # is a contiguous run of worlds), and stacks the components of storage laid out world first:
+    # compiled with the copy below (and the kinematics' eager cosines), dual's step at 4096 worlds
+    # took twice as long
     if torch.compiler.is_compiling():
+        if x.stride(-1) != 1:
+            return x.permute(*order)
         stacked = torch.stack(x.flatten(-trailing).unbind(-1))  # (3 ** trailing, *lead)
         return stacked.view(*x.shape[x.dim() - trailing :], *stacked.shape[1:])
     # Eager: one copy into the new order, fewer operations (a permuted view would alias the input)
-    return x.permute(*range(ndim, ndim + trailing), *range(ndim)).clone(memory_format=torch.contiguous_format)
+    return x.permute(*order).clone(memory_format=torch.contiguous_format)
 
 
 def _to_box_frame(vector: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:
