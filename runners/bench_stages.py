@@ -4,8 +4,9 @@ The environment's parts are timed from outside, by wrapping the callables a step
 one environment instance: the world's four move kernels (kinematics, capsule–obstacle distances,
 arm contacts, carried-bunch contacts), the reward terms with the task's state machine (one kernel),
 the observations and the resets of finished worlds (scene draws). What is left of the step's wall
-time is ``other`` (the episodes' ends, bookkeeping, episode statistics, Python). On CUDA every timer synchronises the
-device, which removes the overlap of queued kernels, so the shares are a guide there, not a total.
+time is ``other`` (the episodes' ends, bookkeeping, episode statistics, Python). On CUDA every
+timer synchronises the device, which removes the overlap of queued kernels, so the shares are a
+guide there, not a total.
 """
 
 from __future__ import annotations

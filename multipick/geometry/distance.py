@@ -68,10 +68,9 @@ def _components(x: torch.Tensor, ndim: int, trailing: int = 1) -> torch.Tensor:
     lead = x.dim() - trailing
     x = x.reshape((1,) * (ndim - lead) + tuple(x.shape))
     order = (*range(ndim, ndim + trailing), *range(ndim))
-    # A compiled trace reads the components of storage laid out worlds last where they are (each
-    # is a contiguous run of worlds), and stacks the components of storage laid out world first:
-    # compiled with the copy below (and the kinematics' eager cosines), dual's step at 4096 worlds
-    # took twice as long
+    # A compiled trace reads the components of storage laid out worlds last in place (each is a
+    # contiguous run of worlds) and stacks those of storage laid out world first; it does not use
+    # the copy below, with which dual's step at 4096 worlds once took twice as long
     if torch.compiler.is_compiling():
         if x.stride(-1) != 1:
             return x.permute(*order)
