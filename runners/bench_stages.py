@@ -1,10 +1,11 @@
 """Where a batched step's time goes: ``multipick bench --stages``.
 
 The environment's parts are timed from outside, by wrapping the callables a step goes through on
-one environment instance: the world's four move kernels (kinematics, capsule–obstacle distances,
-arm contacts, carried-bunch contacts), the reward terms with the task's state machine (one kernel),
-the observations and the resets of finished worlds (scene draws). What is left of the step's wall
-time is ``other`` (the episodes' ends, bookkeeping, episode statistics, Python). On CUDA every
+one environment instance: the world's four move kernels (the action applied with the kinematics,
+capsule–obstacle distances, arm contacts, carried-bunch contacts), the reward terms with the task's
+state machine (one kernel), the observations and the resets of finished worlds (scene draws; the
+move kernels that a scene draw calls count as the reset's). What is left of the step's wall time is
+``other`` (the episodes' ends, bookkeeping, episode statistics, Python). On CUDA every
 timer synchronises the device, which removes the overlap of queued kernels, so the shares are a
 guide there, not a total.
 """
@@ -40,18 +41,26 @@ def measure_stages(
     spent: dict[str, float] = defaultdict(float)
     synchronize = torch.cuda.synchronize if env.device.type == "cuda" else (lambda: None)
 
+    running: list[str] = []  # the stage being timed: a kernel that a reset's scene draw calls counts as the reset's
+
     def timed(name, function):
         def wrapper(*args, **kwargs):
+            if running:
+                return function(*args, **kwargs)
+            running.append(name)
             synchronize()
             tic = time.perf_counter()
-            result = function(*args, **kwargs)
-            synchronize()
-            spent[name] += time.perf_counter() - tic
-            return result
+            try:
+                return function(*args, **kwargs)
+            finally:
+                synchronize()
+                spent[name] += time.perf_counter() - tic
+                running.pop()
 
         return wrapper
 
     world = env.world
+    world._move_kinematics = timed("kinematics", world._move_kinematics)  # the action applied and the kinematics
     world._kernels = tuple(timed(name, kernel) for name, kernel in zip(STAGES[:4], world._kernels))
     env._settle = timed("rewards and task", env._settle)
     env.observations = timed("observations", env.observations)

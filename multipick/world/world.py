@@ -136,6 +136,7 @@ class World:
             compiled(f, dev, compile)
             for f in (self._kinematics, self._capsule_obstacle_distance, self._arm_contacts, self._bunch_contacts)
         )
+        self._move_kinematics = compiled(self._moved_kinematics, dev, compile)  # the step's: the action applied in the kernel
         # Scene draws run on fixed-size chunks of worlds, so a compiled draw never meets a new shape
         self.draw_chunk = min(num_worlds, DRAW_CHUNK)
         self._bunch_round = compiled(bunch_round, dev, compile)
@@ -453,7 +454,8 @@ class World:
         """
         o = self.obstacles
         soft = self._soft(o.flexible, self.solid)
-        geometry = self._configured(self.moved_q(actions), o.centre, o.rotation, o.half_extents, soft, self.carrying, self._kernels)
+        q, *posed = self._move_kinematics(actions)
+        geometry = self._configured(q, o.centre, o.rotation, o.half_extents, soft, self.carrying, self._kernels, posed)
         for name, value in zip(self._GEOMETRY, geometry):
             setattr(self, name, value)
 
@@ -542,7 +544,13 @@ class World:
         """
         return ((q_to - q_from).abs() * self.joint_reach).sum(dim=-1)
 
-    def _configured(self, q, centre, rotation, half_extents, soft, carrying, kernels=None):
+    def _moved_kinematics(self, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The joint angles :meth:`move` reaches with ``actions`` ``(B, A, n)`` and their joint points,
+        capsules and tool points (see :meth:`_kinematics`): one kernel, compiled."""
+        q = self.moved_q(actions)
+        return (q, *self._kinematics(q))
+
+    def _configured(self, q, centre, rotation, half_extents, soft, carrying, kernels=None, posed=None):
         """Joint points, capsules, obstacle distances, closest parameters, carried-bunch distances,
         terminal contacts and clearances of configuration ``q`` ``(m, A, n)``, in the order of
         :attr:`_GEOMETRY`.
@@ -558,11 +566,13 @@ class World:
             soft: Obstacles whose touch is no terminal contact, ``(m, K)`` (see :meth:`_soft`).
             kernels: The (compiled) kinematics, distance, arm-contact and bunch-contact functions for
                 the whole batch; the plain methods when None (any number of worlds).
+            posed: The joint points, capsules and tool points of ``q`` when already computed (see
+                :meth:`_moved_kinematics`); None: computed here.
         """
         kinematics, distance, arm_contacts, bunch_contacts = kernels or (
             self._kinematics, self._capsule_obstacle_distance, self._arm_contacts, self._bunch_contacts
         )
-        points, capsules, tool = kinematics(q)
+        points, capsules, tool = kinematics(q) if posed is None else posed
         gap, param = distance(capsules, centre, rotation, half_extents)
         rigid_contact, clearance = arm_contacts(capsules, gap, soft)
         if self.collector is not None:
