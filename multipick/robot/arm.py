@@ -339,8 +339,10 @@ class Arm:
             ``(q, valid)``: joint angles ``(..., 4)`` and ``(...)`` bool, False where no solution lies
             inside the limits (``q`` is then the start pose).
         """
-        candidates, valid = self.inverse_candidates(point, approach_samples, approach_elevation)
         lead = point.shape[:-1]
+        if torch.compiler.is_compiling() and self.has_closed_form_inverse:
+            return self._inverse_traced(point, reference, approach_samples, approach_elevation)
+        candidates, valid = self.inverse_candidates(point, approach_samples, approach_elevation)
         ref = self.start_q if reference is None else reference
         ref = ref.expand(*lead, 4) if ref.dim() == 1 else ref
         cost = (candidates - ref.unsqueeze(-2)).abs().sum(dim=-1)
@@ -415,6 +417,57 @@ class Arm:
 
         valid = reachable & self.within_limits(candidates)
         return candidates, valid
+
+    def _inverse_traced(
+        self,
+        point: torch.Tensor,
+        reference: torch.Tensor | None,
+        approach_samples: int,
+        approach_elevation: tuple[float, float] | None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`inverse` for a compiled trace: the same candidates in the same order, laid out
+        targets last, ``(heading, approach, elbow, target)``, so that each loop of the kernel runs
+        over the targets (stacked targets first, its loops ran over the 2 to 8 candidates of one
+        target, 16 lanes wide). The values agree up to rounding."""
+        d1 = self.dh[0].d
+        a2, a3, a4 = (self.dh[i].a for i in (1, 2, 3))
+        sign = 1.0 if self.dh[0].alpha > 0 else -1.0
+        lead = point.shape[:-1]
+        local = ((point - self.base_position) @ self.base_rotation).reshape(-1, 3).T  # (3, T) in the arm's base frame
+        x, y, z = local.unbind(dim=0)  # (T,) each
+        if approach_elevation is None:
+            phi = torch.linspace(-math.pi, math.pi, approach_samples + 1, device=point.device)[:-1]
+        else:
+            elevation = torch.linspace(*approach_elevation, max(approach_samples // 2, 2), device=point.device)
+            phi = torch.cat((sign * elevation, math.pi - sign * elevation))
+        phi = phi[None, :, None, None]  # (1, P, 1, 1)
+        heading = torch.atan2(y, x)
+        planar_r = torch.hypot(x, y)
+        theta1 = torch.stack((heading, _wrap(heading + math.pi)))[:, None, None]  # (2, 1, 1, T)
+        reach_x = torch.stack((planar_r, -planar_r))[:, None, None]  # (2, 1, 1, T)
+        height = (z - d1) * sign
+        wrist_x = reach_x - a4 * torch.cos(phi)  # (2, P, 1, T)
+        wrist_y = height - a4 * torch.sin(phi)  # (1, P, 1, T)
+        cos3 = (wrist_x**2 + wrist_y**2 - a2**2 - a3**2) / (2 * a2 * a3)
+        reachable = cos3.abs() <= 1.0 + REACH_ROUNDING
+        elbow = torch.acos(cos3.clamp(-1.0, 1.0))
+        theta3 = torch.cat((elbow, -elbow), dim=2)  # (2, P, 2, T)
+        theta2 = _wrap(torch.atan2(wrist_y, wrist_x) - torch.atan2(a3 * torch.sin(theta3), a2 + a3 * torch.cos(theta3)))
+        theta4 = _wrap(phi - theta2 - theta3)
+        joints = [angle.expand_as(theta3).flatten(0, 2) for angle in (theta1, theta2, theta3, theta4)]  # (4 P, T) each
+        valid = reachable.expand_as(theta3).flatten(0, 2)
+        ref = self.start_q if reference is None else reference
+        reference = ref.expand(*lead, 4).reshape(-1, 4).T  # (4, T)
+        cost = 0
+        for j, angle in enumerate(joints):
+            valid = valid & (angle >= self.joint_lower[j]) & (angle <= self.joint_upper[j])
+            cost = cost + (angle - reference[j]).abs()
+        cost = torch.where(valid, cost, math.inf)
+        best = cost.argmin(dim=0, keepdim=True)  # (1, T): the first of equally near ones, as inverse keeps
+        q = torch.cat([torch.gather(angle, 0, best) for angle in joints]).T  # (T, 4)
+        found = valid.any(dim=0)
+        q = torch.where(found[:, None], q, self.start_q)
+        return q.reshape(*lead, 4), found.reshape(lead)
 
     # ------------------------------------------------------------------ internals
     def _serial_steps(self) -> list[_FrameStep]:

@@ -162,3 +162,28 @@ def test_inverse_kinematics_keeps_the_approach_inside_its_elevation_range():
         direction = joints[:, -1] - joints[:, -2]
         elevation = torch.asin(direction[:, 2] / direction.norm(dim=-1))
         assert (elevation >= low - 1e-4).all() and (elevation <= high + 1e-4).all()
+
+
+@pytest.mark.parametrize("approach", [None, (-math.pi / 2, -0.3)])
+def test_compiled_inverse_kinematics_laid_out_targets_last_matches_eager(approach):
+    from multipick.compiling import compiled
+
+    arm = Arm.paper()
+    generator = torch.Generator().manual_seed(3)
+    q = torch.rand(6, 50, 4, generator=generator) * (arm.joint_upper - arm.joint_lower) + arm.joint_lower
+    points = arm.joint_positions(q)[..., -1, :] + 0.05 * torch.randn(6, 50, 3, generator=generator)  # some out of reach
+    reference = torch.rand(6, 50, 4, generator=generator) * (arm.joint_upper - arm.joint_lower) + arm.joint_lower
+    for ref in (None, reference):
+        solve = compiled(lambda p, r=ref: arm.inverse(p, reference=r, approach_samples=8, approach_elevation=approach), "cpu")
+        q_traced, found_traced = solve(points)
+        q_eager, found_eager = arm.inverse(points, reference=ref, approach_samples=8, approach_elevation=approach)
+        assert q_traced.shape == q_eager.shape == (6, 50, 4) and found_traced.shape == (6, 50)
+        assert torch.equal(found_traced, found_eager) and 0 < found_eager.sum() < found_eager.numel()
+        # The same candidate up to rounding, or one as near the reference (the two elbows can tie)
+        near = arm.start_q if ref is None else ref
+        cost_traced, cost_eager = ((q - near).abs().sum(dim=-1) for q in (q_traced, q_eager))
+        assert (cost_traced - cost_eager).abs().max() < 1e-5
+        other = (q_traced - q_eager).abs().amax(dim=-1) > 1e-4
+        assert other.float().mean() < 0.02
+        tool_traced, tool_eager = (arm.joint_positions(q)[..., -1, :] for q in (q_traced, q_eager))
+        assert (tool_traced - tool_eager).norm(dim=-1)[found_eager].max() < 1e-4
