@@ -427,8 +427,10 @@ class Arm:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`inverse` for a compiled trace: the same candidates in the same order, laid out
         targets last, ``(heading, approach, elbow, target)``, so that each loop of the kernel runs
-        over the targets (stacked targets first, its loops ran over the 2 to 8 candidates of one
-        target, 16 lanes wide). The values agree up to rounding."""
+        over the targets. Stacked targets first, its loops read each point's components three
+        floats apart, which inductor left scalar: both arms for a scene draw's 2304 targets took
+        7.7 ms, laid out so 2.5 ms. The values agree up to rounding (equally near candidates may
+        swap)."""
         d1 = self.dh[0].d
         a2, a3, a4 = (self.dh[i].a for i in (1, 2, 3))
         sign = 1.0 if self.dh[0].alpha > 0 else -1.0
