@@ -381,42 +381,61 @@ class Arm:
                 "closed-form inverse kinematics exists only for arms with the paper's structure "
                 "(a yaw joint followed by three parallel pitch joints)"
             )
-        d1 = self.dh[0].d
-        a2, a3, a4 = (self.dh[i].a for i in (1, 2, 3))
-        sign = 1.0 if self.dh[0].alpha > 0 else -1.0
         local = (point - self.base_position) @ self.base_rotation  # (..., 3) in the arm's base frame
         lead = local.shape[:-1]
 
-        # Candidates: approach angle × elbow branch × heading
-        if approach_elevation is None:
-            phi = torch.linspace(-math.pi, math.pi, approach_samples + 1, device=point.device)[:-1]
-        else:
-            # Elevations spread over the range, each approached from the front and from behind
-            elevation = torch.linspace(*approach_elevation, max(approach_samples // 2, 2), device=point.device)
-            phi = torch.cat((sign * elevation, math.pi - sign * elevation))
-        heading = torch.atan2(local[..., 1], local[..., 0])  # (...)
-        planar_r = torch.hypot(local[..., 0], local[..., 1])
-        theta1 = torch.stack((heading, _wrap(heading + math.pi)), dim=-1)  # (..., 2)
-        reach_x = torch.stack((planar_r, -planar_r), dim=-1)  # (..., 2)
-        height = (local[..., 2] - d1) * sign
-        wrist_x = reach_x.unsqueeze(-1) - a4 * torch.cos(phi)  # (..., 2, P)
-        wrist_y = height[..., None, None] - a4 * torch.sin(phi)  # (..., 1, P)
-        cos3 = (wrist_x**2 + wrist_y**2 - a2**2 - a3**2) / (2 * a2 * a3)
-        reachable = cos3.abs() <= 1.0 + REACH_ROUNDING  # a straight elbow rounds to 1 + 1 ulp in float32
-        elbow = torch.acos(cos3.clamp(-1.0, 1.0))
-        theta3 = torch.stack((elbow, -elbow), dim=-1)  # (..., 2, P, 2)
-        theta2 = torch.atan2(wrist_y, wrist_x).unsqueeze(-1) - torch.atan2(
-            a3 * torch.sin(theta3), a2 + a3 * torch.cos(theta3)
-        )
-        theta2 = _wrap(theta2)
-        theta4 = _wrap(phi[:, None] - theta2 - theta3)
+        # Candidates: heading × approach angle × elbow branch
+        phi = self._approach_angles(approach_samples, approach_elevation, point.device)  # (P,)
+        theta1, reach_x, height = self._headings(*local.unbind(dim=-1), dim=-1)  # (..., 2), (..., 2), (...)
+        theta2, theta3, theta4, reachable = self._planar_solutions(
+            reach_x.unsqueeze(-1), height[..., None, None], phi, elbow_dim=-1
+        )  # (..., 2, P, 2) each, reachable (..., 2, P, 1)
         theta1 = theta1[..., :, None, None].expand_as(theta2)
         candidates = torch.stack((theta1, theta2, theta3, theta4), dim=-1)  # (..., 2, P, 2, 4)
         candidates = candidates.reshape(*lead, -1, 4)
-        reachable = reachable.unsqueeze(-1).expand(*reachable.shape, 2).reshape(*lead, -1)
+        reachable = reachable.expand_as(theta2).reshape(*lead, -1)
 
         valid = reachable & self.within_limits(candidates)
         return candidates, valid
+
+    def _approach_angles(
+        self, approach_samples: int, approach_elevation: tuple[float, float] | None, device
+    ) -> torch.Tensor:
+        """The approach angles ``φ`` tried, ``(P,)``: spread over the circle, or elevations spread over
+        ``approach_elevation``, each approached from the front and from behind."""
+        if approach_elevation is None:
+            return torch.linspace(-math.pi, math.pi, approach_samples + 1, device=device)[:-1]
+        sign = 1.0 if self.dh[0].alpha > 0 else -1.0
+        elevation = torch.linspace(*approach_elevation, max(approach_samples // 2, 2), device=device)
+        return torch.cat((sign * elevation, math.pi - sign * elevation))
+
+    def _headings(self, x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, dim: int):
+        """Both base headings ``θ1`` of a tool point ``(x, y, z)`` in the base frame and the planar
+        reach along each, stacked along ``dim``, and the height above the shoulder in the arm's plane."""
+        heading = torch.atan2(y, x)
+        planar_r = torch.hypot(x, y)
+        theta1 = torch.stack((heading, _wrap(heading + math.pi)), dim=dim)
+        reach_x = torch.stack((planar_r, -planar_r), dim=dim)
+        sign = 1.0 if self.dh[0].alpha > 0 else -1.0
+        return theta1, reach_x, (z - self.dh[0].d) * sign
+
+    def _planar_solutions(self, reach_x: torch.Tensor, height: torch.Tensor, phi: torch.Tensor, elbow_dim: int):
+        """The planar 3-link problem in closed form for every broadcast combination of the reach,
+        the height and the approach angle: ``θ2``, ``θ3`` and ``θ4`` with both elbow branches stacked
+        along ``elbow_dim``, and whether the wrist is reachable (size 1 along ``elbow_dim``)."""
+        a2, a3, a4 = (self.dh[i].a for i in (1, 2, 3))
+        wrist_x = reach_x - a4 * torch.cos(phi)
+        wrist_y = height - a4 * torch.sin(phi)
+        cos3 = (wrist_x**2 + wrist_y**2 - a2**2 - a3**2) / (2 * a2 * a3)
+        reachable = cos3.abs() <= 1.0 + REACH_ROUNDING  # a straight elbow rounds to 1 + 1 ulp in float32
+        elbow = torch.acos(cos3.clamp(-1.0, 1.0))
+        theta3 = torch.stack((elbow, -elbow), dim=elbow_dim)
+        theta2 = torch.atan2(wrist_y, wrist_x).unsqueeze(elbow_dim) - torch.atan2(
+            a3 * torch.sin(theta3), a2 + a3 * torch.cos(theta3)
+        )
+        theta2 = _wrap(theta2)
+        theta4 = _wrap(phi.unsqueeze(elbow_dim) - theta2 - theta3)
+        return theta2, theta3, theta4, reachable.unsqueeze(elbow_dim)
 
     def _inverse_traced(
         self,
@@ -431,31 +450,14 @@ class Arm:
         floats apart, which inductor left scalar: both arms for a scene draw's 2304 targets took
         7.7 ms, laid out so 2.5 ms. The values agree up to rounding (equally near candidates may
         swap)."""
-        d1 = self.dh[0].d
-        a2, a3, a4 = (self.dh[i].a for i in (1, 2, 3))
-        sign = 1.0 if self.dh[0].alpha > 0 else -1.0
         lead = point.shape[:-1]
         local = ((point - self.base_position) @ self.base_rotation).reshape(-1, 3).T  # (3, T) in the arm's base frame
-        x, y, z = local.unbind(dim=0)  # (T,) each
-        if approach_elevation is None:
-            phi = torch.linspace(-math.pi, math.pi, approach_samples + 1, device=point.device)[:-1]
-        else:
-            elevation = torch.linspace(*approach_elevation, max(approach_samples // 2, 2), device=point.device)
-            phi = torch.cat((sign * elevation, math.pi - sign * elevation))
-        phi = phi[None, :, None, None]  # (1, P, 1, 1)
-        heading = torch.atan2(y, x)
-        planar_r = torch.hypot(x, y)
-        theta1 = torch.stack((heading, _wrap(heading + math.pi)))[:, None, None]  # (2, 1, 1, T)
-        reach_x = torch.stack((planar_r, -planar_r))[:, None, None]  # (2, 1, 1, T)
-        height = (z - d1) * sign
-        wrist_x = reach_x - a4 * torch.cos(phi)  # (2, P, 1, T)
-        wrist_y = height - a4 * torch.sin(phi)  # (1, P, 1, T)
-        cos3 = (wrist_x**2 + wrist_y**2 - a2**2 - a3**2) / (2 * a2 * a3)
-        reachable = cos3.abs() <= 1.0 + REACH_ROUNDING
-        elbow = torch.acos(cos3.clamp(-1.0, 1.0))
-        theta3 = torch.cat((elbow, -elbow), dim=2)  # (2, P, 2, T)
-        theta2 = _wrap(torch.atan2(wrist_y, wrist_x) - torch.atan2(a3 * torch.sin(theta3), a2 + a3 * torch.cos(theta3)))
-        theta4 = _wrap(phi - theta2 - theta3)
+        phi = self._approach_angles(approach_samples, approach_elevation, point.device)[None, :, None]  # (1, P, 1)
+        theta1, reach_x, height = self._headings(*local.unbind(dim=0), dim=0)  # (2, T), (2, T), (T,)
+        theta2, theta3, theta4, reachable = self._planar_solutions(
+            reach_x[:, None], height, phi, elbow_dim=2
+        )  # (2, P, 2, T) each, reachable (2, P, 1, T)
+        theta1 = theta1[:, None, None]  # (2, 1, 1, T)
         joints = [angle.expand_as(theta3).flatten(0, 2) for angle in (theta1, theta2, theta3, theta4)]  # (4 P, T) each
         valid = reachable.expand_as(theta3).flatten(0, 2)
         ref = self.start_q if reference is None else reference
