@@ -205,8 +205,11 @@ def restarted(config: TrainConfig, launch: dict, restart: int) -> Path | None:
         config.iterations = launch["first_iteration"] + config.iterations - done
         if config.iterations <= 0:
             return None
+    spent = (time.time() - launch["started"]) / 60.0
     if config.minutes is not None:
-        config.minutes = max(config.minutes - (time.time() - launch["started"]) / 60.0, 1e-3)
+        config.minutes = max(config.minutes - spent, 1e-3)
+    if config.late_after_minutes is not None:  # the late worlds still start at the same time
+        config.late_after_minutes = max(config.late_after_minutes - spent, 1e-3)
     print(f"workers restarted ({restart}): resuming {run_dir} from iteration {done}", file=sys.stderr)
     return run_dir if saved else launch["resume"]
 

@@ -53,7 +53,7 @@ class DualTask(Task):
     config_class = DualConfig
     training_defaults = {
         "entropy_coef": 0.0, "max_std": 1.0, "learning_epochs": 2, "block_contacts": -20.0, "collision_ramp_iterations": 480,
-        "average_decay": 0.995, "envs_per_worker": 512, "save_interval": 40,
+        "average_decay": 0.995, "envs_per_worker": 512, "save_interval": 40, "late_world_factor": 4, "late_after_minutes": 15.0,
     }  # fmt: skip
     """Bounded action noise and no entropy bonus: without them the learned std of the two
     arms grows past 3 (actions are clipped at ±1, so a larger std costs nothing) and dual never learns.
@@ -76,4 +76,10 @@ class DualTask(Task):
     updates in the same time. The ramp (480 iterations), the average (decay 0.995) and the validation
     (every 40 iterations, at each checkpoint) stay where they were in samples. Seed 3, 30 minutes:
     1781 iterations and 79.1 % alone (82.6 % on a second set of scenes), against 951 and 78.2 % (78.5 %)
-    at 1024 worlds and 525 and 73.8 % (75.2 %) at 2048."""
+    at 1024 worlds and 525 and 73.8 % (75.2 %) at 2048.
+    After 15 minutes a run goes on with four times the worlds (2048): the small updates learn the task
+    sooner, the large ones go on past the plateau of 512 worlds. 30 minutes, 1000 held-out scenes
+    (seed 7): 86.2, 86.3 and 83.6 % alone against 82.9, 81.5 and 76.4 % on 512 worlds throughout
+    (seeds 1, 3 and 2). Tied to the time rather than to half the budget, the 15-minute main job stays
+    on 512 worlds: there the switch at half its budget gained nothing (80.6 % on the validation
+    scenes, level with 512 worlds throughout)."""

@@ -53,6 +53,8 @@ class TrainConfig:
     """Once ``late_share`` of the budget is spent, the run goes on with this many times ``envs_per_worker`` worlds per worker (1: the same worlds throughout): more rows per update once the policy has learned the task."""
     late_share: float = 0.5
     """Share of the budget (minutes, iterations or both) run on ``envs_per_worker`` worlds before ``late_world_factor`` times as many."""
+    late_after_minutes: float | None = None
+    """Wall-clock minutes on ``envs_per_worker`` worlds before the late phase, in place of ``late_share``: a run of at most this many minutes has no late phase, a longer one (or one budgeted in iterations) goes on with the late worlds for the rest; None: ``late_share``."""
     iterations: int | None = None
     """PPO iterations (collect, then update); None runs until ``minutes`` are spent."""
     minutes: float | None = 15.0
@@ -176,6 +178,8 @@ class TrainConfig:
         check_range("late_world_factor", self.late_world_factor, 1)
         if not 0.0 < self.late_share < 1.0:
             raise ValueError(f"late_share={self.late_share} is out of range; allowed: > 0 and < 1")
+        if self.late_after_minutes is not None and not self.late_after_minutes > 0.0:
+            raise ValueError(f"late_after_minutes={self.late_after_minutes} is out of range; allowed: > 0 (or None)")
         check_range("steps_per_env", self.steps_per_env, 1)
         check_range("learning_epochs", self.learning_epochs, 1)
         check_range("mini_batches", self.mini_batches, 1)
@@ -249,14 +253,25 @@ class TrainConfig:
 
     def phases(self, num_agents: int) -> list[TrainConfig]:
         """The run as its phases, for a task of ``num_agents`` agents: itself, or with a
-        ``late_world_factor`` above 1 the first ``late_share`` of its budget on ``envs_per_worker``
-        worlds and the rest on ``late_world_factor`` times as many (a phase left without an iteration
-        is dropped). Each phase has its worlds per worker set."""
+        ``late_world_factor`` above 1 the first part of its budget on ``envs_per_worker`` worlds and
+        the rest on ``late_world_factor`` times as many (a phase left without a minute or an iteration
+        is dropped). Each phase has its worlds per worker set.
+
+        The first part is ``late_share`` of the budget, or with ``late_after_minutes`` that many
+        minutes. Then the first phase keeps the run's whole iteration count, and so does the late one:
+        it runs the iterations the first phase left (``run_training`` takes off those done)."""
         worlds = self.worlds_per_worker(num_agents)
         first = replace(self, overrides=dict(self.overrides), envs_per_worker=worlds)
         if self.late_world_factor == 1:
             return [first]
         late = replace(self, overrides=dict(self.overrides), envs_per_worker=worlds * self.late_world_factor, late_world_factor=1)
+        if self.late_after_minutes is not None:  # the late worlds after a time, whatever the budget
+            late.late_after_minutes = None
+            if self.minutes is not None and self.minutes <= self.late_after_minutes:
+                return [first]
+            first.minutes = self.late_after_minutes
+            late.minutes = None if self.minutes is None else self.minutes - self.late_after_minutes
+            return [first, late]
         if self.minutes is not None:
             first.minutes = self.minutes * self.late_share
             late.minutes = self.minutes - first.minutes

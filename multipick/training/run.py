@@ -78,6 +78,10 @@ def run_training(
                 break
             if workers.distributed:
                 dist.barrier()  # the first phase's last checkpoint is written before any worker reads it
+            if phase_config.iterations is not None and config.late_after_minutes is not None:  # the iterations left
+                phase_config.iterations -= sum(len(s["history"]) for s in summaries)
+                if phase_config.iterations <= 0:
+                    break
             checkpoint = latest_checkpoint(run_dir)
             if workers.rank == 0 and not quiet:
                 print(f"from iteration {summaries[-1]['iterations']}: {phase_config.envs_per_worker} worlds per worker")

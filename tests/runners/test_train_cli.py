@@ -136,6 +136,10 @@ def test_a_task_trains_on_its_own_defaults_unless_told_otherwise(tmp_path):
     assert (pick.average_decay, dual.average_decay) == (0.0, 0.995)
     assert (pick.worlds_per_worker(1), dual.worlds_per_worker(2)) == (4096, 512)
     assert (pick.save_interval, dual.save_interval) == (10, 40)
+    assert (pick.late_world_factor, dual.late_world_factor, pick.late_after_minutes, dual.late_after_minutes) == (1, 4, None, 15.0)
+    assert [phase.envs_per_worker for phase in dual.phases(2)] == [512]  # the 15-minute main job: no late phase
+    longer = config("--task", "dual", "--minutes", "30").phases(2)
+    assert [(phase.envs_per_worker, phase.minutes) for phase in longer] == [(512, 15.0), (2048, 15.0)]
     assert config("--task", "dual", "--envs-per-worker", "256").envs_per_worker == 256  # the option wins
     assert pick.learning_epochs == 4  # the project-wide default
     changed = config("--task", "dual", "--train", "final_std=0.5", "--train", "entropy_coef=0.001", "--train", "learning_epochs=3")

@@ -82,6 +82,21 @@ def test_late_worlds_continue_the_run_with_more_worlds_per_worker(tiny_config, c
     assert (saved["envs_per_worker"], saved["late_world_factor"]) == (32, 1)  # a resume goes on with the late worlds
 
 
+def test_late_worlds_after_a_time_run_the_iterations_left(tiny_config):
+    config = tiny_config(iterations=3, late_world_factor=2, late_after_minutes=1e-5, validation_episodes=0)
+    summary = run_training(config, quiet=True)  # the first phase's time is up after its first iteration
+    assert summary["iterations"] == 3
+    assert [record["iteration"] for record in summary["history"]] == [1, 2, 3]
+    first = read_checkpoint(f"{summary['run_dir']}/model_1.pt")["infos"]["train_config"]
+    late = read_checkpoint(f"{summary['run_dir']}/model_3.pt")["infos"]["train_config"]
+    assert (first["envs_per_worker"], late["envs_per_worker"]) == (16, 32)
+    saved = json.loads(open(f"{summary['run_dir']}/config.json").read())
+    assert (saved["iterations"], saved["late_world_factor"], saved["late_after_minutes"]) == (2, 1, None)  # what a resume continues
+    done = run_training(tiny_config(iterations=2, late_world_factor=2, late_after_minutes=10.0, run_name="early"), quiet=True)
+    assert done["iterations"] == 2 and len(done["history"]) == 2  # the iterations ran out before the time: no late phase
+    assert read_checkpoint(done["checkpoint"])["infos"]["train_config"]["envs_per_worker"] == 16
+
+
 def test_the_budget_splits_at_the_late_share():
     from multipick.training.config import TrainConfig
 
@@ -89,6 +104,16 @@ def test_the_budget_splits_at_the_late_share():
     assert (first.minutes, late.minutes) == (12.0, 18.0) and (first.envs_per_worker, late.envs_per_worker) == (512, 2048)
     only = TrainConfig(minutes=None, iterations=1, late_world_factor=4).phases(2)
     assert len(only) == 1 and only[0].iterations == 1 and only[0].envs_per_worker == 2048  # no late iteration left
+    timed = TrainConfig(minutes=None, iterations=100, envs_per_worker=512, late_world_factor=4, late_after_minutes=15.0)
+    first, late = timed.phases(2)
+    assert (first.minutes, first.iterations, late.minutes, late.iterations) == (15.0, 100, None, 100)  # the late one: what is left
+    assert (late.envs_per_worker, late.late_world_factor, late.late_after_minutes) == (2048, 1, None)
+    timed.minutes = 40.0
+    assert [phase.minutes for phase in timed.phases(2)] == [15.0, 25.0]
+    timed.minutes = 15.0
+    assert [phase.envs_per_worker for phase in timed.phases(2)] == [512]  # no time left for the late worlds
+    with pytest.raises(ValueError, match="late_after_minutes=0.0 is out of range"):
+        TrainConfig(late_after_minutes=0.0).validate()
     with pytest.raises(ValueError, match="late_share=1.0 is out of range"):
         TrainConfig(late_share=1.0).validate()
     with pytest.raises(ValueError, match="late_world_factor=0"):
