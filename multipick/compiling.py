@@ -16,6 +16,12 @@ from collections.abc import Callable
 
 import torch
 
+RECOMPILE_LIMIT = 32
+"""Shapes (and grad modes) one compiled function may meet before it runs eager. A training run meets
+many: the actor and the critic share one network function, each compiled for the rollout's rows and
+the update's mini-batches, and a late phase adds its own, as do the validation worlds beside the
+training ones. Dynamo's default of 8 left a late phase's networks eager."""
+
 
 def compiled(function: Callable, device: torch.device | str, enabled: bool = True) -> Callable:
     """``function`` compiled by ``torch.compile`` for fixed shapes (``dynamic=False``: a new shape
@@ -28,5 +34,6 @@ def compiled(function: Callable, device: torch.device | str, enabled: bool = Tru
     """
     if not enabled:
         return function
+    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, RECOMPILE_LIMIT)
     options = {"cpp_wrapper": True} if torch.device(device).type == "cpu" else None
     return torch.compile(function, dynamic=False, options=options)

@@ -30,3 +30,13 @@ def test_the_cpp_wrapper_is_asked_for_on_the_cpu_only(monkeypatch):
     assert asked == [{"dynamic": False, "options": {"cpp_wrapper": True}}, {"dynamic": False, "options": None}]
     assert compiled(_ramp, "cpu", enabled=False) is _ramp  # eager: the function itself, nothing compiled
     assert len(asked) == 2
+
+
+def test_a_compiled_function_may_meet_more_shapes_than_dynamos_default(monkeypatch):
+    # A training run's late phase compiles the shared network function for new rows: past the 8 of dynamo's default
+    monkeypatch.setattr(torch._dynamo.config, "recompile_limit", 8)
+    monkeypatch.setattr(compiling.torch, "compile", lambda function, **kwargs: function)
+    compiled(_ramp, "cpu", enabled=False)
+    assert torch._dynamo.config.recompile_limit == 8  # eager: nothing to compile, nothing changed
+    compiled(_ramp, "cpu")
+    assert torch._dynamo.config.recompile_limit == compiling.RECOMPILE_LIMIT > 8

@@ -234,7 +234,8 @@ class MultipickRunner(OnPolicyRunner):
             env.limit_obstacles(self.curriculum.limit, restart=not self.curriculum.done)
         if self.random_episode_start:  # each world's first episode ends early at random: the time-outs spread out
             env.episode_length_buf = torch.randint_like(env.episode_length_buf, high=int(env.max_episode_length))
-        obs = env.get_observations().to(self.device)
+        with torch.inference_mode():  # an inference copy, as every later step's: the compiled networks meet one kind of tensor
+            obs = env.get_observations().to(self.device).clone()
         alg.train_mode()
         if self.is_distributed:
             alg.broadcast_parameters()

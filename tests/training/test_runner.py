@@ -477,6 +477,22 @@ def test_a_run_compiles_its_networks_for_the_rollout_and_the_mini_batches(tiny_c
     assert compiled == []
 
 
+def test_the_networks_meet_inference_tensors_from_the_first_step(tiny_config, monkeypatch):
+    # One kind of tensor in every pass without gradients, the first step's included: a compiled network compiles once per shape
+    from multipick.training.models import MultipickMLPModel
+
+    kinds, network_output = [], MultipickMLPModel.network_output
+
+    def watched(model, obs):
+        if not torch.is_grad_enabled():
+            kinds.append(torch.is_inference(model.model_input(obs)))
+        return network_output(model, obs)
+
+    monkeypatch.setattr(MultipickMLPModel, "network_output", watched)
+    run_training(tiny_config(iterations=2), quiet=True)
+    assert len(kinds) > 2 and all(kinds)
+
+
 def test_a_run_can_start_its_worlds_at_random_steps_of_their_first_episode(tiny_config, monkeypatch):
     from multipick.training.runner import MultipickRunner
 
