@@ -34,9 +34,9 @@ def test_the_cpp_wrapper_is_asked_for_on_the_cpu_only(monkeypatch):
 
 def test_a_compiled_function_may_meet_more_shapes_than_dynamos_default(monkeypatch):
     # A training run's late phase compiles the shared network function for new rows: past the 8 of dynamo's default
-    monkeypatch.setattr(torch._dynamo.config, "recompile_limit", 8)
     monkeypatch.setattr(compiling.torch, "compile", lambda function, **kwargs: function)
-    compiled(_ramp, "cpu", enabled=False)
-    assert torch._dynamo.config.recompile_limit == 8  # eager: nothing to compile, nothing changed
-    compiled(_ramp, "cpu")
-    assert torch._dynamo.config.recompile_limit == compiling.RECOMPILE_LIMIT > 8
+    with torch._dynamo.config.patch(recompile_limit=8):  # restored after, as dynamo's own tests set it
+        compiled(_ramp, "cpu", enabled=False)
+        assert torch._dynamo.config.recompile_limit == 8  # eager: nothing to compile, nothing changed
+        compiled(_ramp, "cpu")
+        assert torch._dynamo.config.recompile_limit == compiling.RECOMPILE_LIMIT > 8
