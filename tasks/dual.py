@@ -80,6 +80,6 @@ class DualTask(Task):
     After 15 minutes a run goes on with four times the worlds (2048): the small updates learn the task
     sooner, the large ones go on past the plateau of 512 worlds. 30 minutes, 1000 held-out scenes
     (seed 7): 86.2, 86.3 and 83.6 % alone against 82.9, 81.5 and 76.4 % on 512 worlds throughout
-    (seeds 1, 3 and 2). Tied to the time rather than to half the budget, the 15-minute main job stays
+    (seeds 1, 3 and 2); three runs since (seeds 1, 1 and 3) 82.1, 79.6 and 85.0 %. Tied to the time rather than to half the budget, the 15-minute main job stays
     on 512 worlds: there the switch at half its budget gained nothing (80.6 % on the validation
     scenes, level with 512 worlds throughout)."""

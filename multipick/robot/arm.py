@@ -405,9 +405,14 @@ class Arm:
         ``approach_elevation``, each approached from the front and from behind."""
         if approach_elevation is None:
             return torch.linspace(-math.pi, math.pi, approach_samples + 1, device=device)[:-1]
-        sign = 1.0 if self.dh[0].alpha > 0 else -1.0
+        sign = self._plane_sign
         elevation = torch.linspace(*approach_elevation, max(approach_samples // 2, 2), device=device)
         return torch.cat((sign * elevation, math.pi - sign * elevation))
+
+    @property
+    def _plane_sign(self) -> float:
+        """+1 or -1: which way the yaw joint's twist turns the arm's plane (the sign of ``alpha_1``)."""
+        return 1.0 if self.dh[0].alpha > 0 else -1.0
 
     def _headings(self, x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, dim: int):
         """Both base headings ``θ1`` of a tool point ``(x, y, z)`` in the base frame and the planar
@@ -416,8 +421,7 @@ class Arm:
         planar_r = torch.hypot(x, y)
         theta1 = torch.stack((heading, _wrap(heading + math.pi)), dim=dim)
         reach_x = torch.stack((planar_r, -planar_r), dim=dim)
-        sign = 1.0 if self.dh[0].alpha > 0 else -1.0
-        return theta1, reach_x, (z - self.dh[0].d) * sign
+        return theta1, reach_x, (z - self.dh[0].d) * self._plane_sign
 
     def _planar_solutions(self, reach_x: torch.Tensor, height: torch.Tensor, phi: torch.Tensor, elbow_dim: int):
         """The planar 3-link problem in closed form for every broadcast combination of the reach,
